@@ -2,18 +2,19 @@
 
 Models: 2-layer 64-unit tanh MLPs, ``g_v`` (2 -> 2) and ``h`` (6 -> 2), float32 (issue 4,
 "Benchmark"). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
-and :class:`FastAgent` (the same ``agent_step`` under ``torch.compile``). Default configuration:
+and :class:`FastAgent` (the same ``agent_step`` compiled: traced + Inductor by default, or
+``torch.compile`` with ``backend="dynamo"``). Default configuration:
 joint goal (attractor prior on ``mu2``), direct Gauss-Newton action path, torque limits.
 
 Control loop, every step: observation tensors in (``q, qd`` from a trivial plant
 ``qd += dt a, q += dt qd``, a fake camera ``v = 100 q, vd = 100 qd``, ``visible``), action out.
 
-Prints: per-step latency at batch 1 (wall and CPU time, median of repeats), agent-steps/s at
+Prints: per-step latency at batch 1 (wall and CPU time, median of interleaved repeats), agent-steps/s at
 larger batches, compile time (first call, cold unless the Inductor cache is warm), threads and
 load average. The machine is shared: compare rows of one run, not across runs.
 
     python bench/bench_agent.py                       # eager vs compiled, batch 1 + sweep
-    python bench/bench_agent.py --variants eager,python_wrapper,compiled,skip_guards --batches ''
+    python bench/bench_agent.py --variants eager,compiled,inductor_blas,dynamo,skip_guards --batches ''
 """
 from __future__ import annotations
 
@@ -41,20 +42,25 @@ def tanh_mlp(d_in, d_out, hidden=64, seed=0):
 
 
 def make_agent(variant: str, g_v, h, cfg: AgentConfig):
-    """``eager``: the readable ActiveInferenceAgent. The others are FastAgent (torch.compile of
-    the same agent_step) with different settings; ``compiled`` is FastAgent's default."""
-    base = {"allow_buffer_reuse": False}       # required (see fast.DEFAULT_INDUCTOR_OPTIONS)
+    """``eager``: the readable ActiveInferenceAgent. The others are FastAgent (the same
+    agent_step, compiled) with different settings; ``compiled`` is FastAgent's default
+    (backend="inductor": traced once, whole step fused, called without Dynamo)."""
+    base = {"allow_buffer_reuse": False}       # required by dynamo (see fast.DEFAULT_INDUCTOR_OPTIONS)
     decompose = {"post_grad_fusion_options": {"decompose_mm_pass": {}}}
     if variant == "eager":
         return ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    dyn = {"backend": "dynamo"}
     settings = {
-        "compiled": {},                                            # cpp_wrapper on
-        "skip_guards": {"skip_guards": True},
-        "python_wrapper": {"options": base},
-        "compiled_dynamic": {"dynamic": True},
-        "decompose_mm": {"options": {**DEFAULT_INDUCTOR_OPTIONS, **decompose}},
-        "max_autotune": {"options": {**DEFAULT_INDUCTOR_OPTIONS, "max_autotune": True}},
-        "reduce_overhead": {"mode": "reduce-overhead"},
+        "compiled": {},                                            # inductor backend
+        "inductor_blas": {"small_gemm_rows": 0},                   # keep every GEMM a BLAS call
+        "inductor_cpp": {"options": {"cpp_wrapper": True}},
+        "dynamo": dyn,                                             # torch.compile, cpp_wrapper on
+        "skip_guards": {**dyn, "skip_guards": True},
+        "python_wrapper": {**dyn, "options": base},
+        "compiled_dynamic": {**dyn, "dynamic": True},
+        "decompose_mm": {**dyn, "options": {**DEFAULT_INDUCTOR_OPTIONS, **decompose}},
+        "max_autotune": {**dyn, "options": {**DEFAULT_INDUCTOR_OPTIONS, "max_autotune": True}},
+        "reduce_overhead": {**dyn, "mode": "reduce-overhead"},
     }
     if variant not in settings:
         raise ValueError(f"unknown variant {variant!r}; choose from eager, {', '.join(settings)}")
@@ -88,13 +94,14 @@ def load():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--variants", default="eager,compiled",
-                    help="comma list: eager, compiled, skip_guards, python_wrapper, "
-                         "compiled_dynamic, decompose_mm, max_autotune, reduce_overhead")
+                    help="comma list: eager, compiled, inductor_blas, inductor_cpp, dynamo, "
+                         "skip_guards, python_wrapper, compiled_dynamic, decompose_mm, "
+                         "max_autotune, reduce_overhead")
     ap.add_argument("--sweep-variants", default=None,
                     help="variants for the throughput sweep (default: same as --variants)")
     ap.add_argument("--batches", default="64,1024,4096,16384", help="throughput sweep ('' = none)")
     ap.add_argument("--steps1", type=int, default=400, help="control-loop steps per repeat at batch 1")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     ap.add_argument("--threads1", type=int, default=1, help="torch threads for the batch-1 loop")
     ap.add_argument("--cold", action="store_true",
@@ -121,8 +128,8 @@ def main(argv=None):
     agents, compile_s = {}, {}
     torch.set_num_threads(args.threads1)
     print("\n== batch 1, control loop (observation in, action out, every step) ==")
-    print(f"{'variant':18s} {'compile s':>9s} {'wall us/step':>13s} {'cpu us/step':>12s}  repeats (wall us)")
-    base = None
+    print(f"medians of {args.repeats} interleaved repeats of {args.steps1} steps; 'best' = fastest repeat")
+    print(f"{'variant':18s} {'compile s':>9s} {'wall us/step':>13s} {'cpu us/step':>12s} {'best us':>9s}")
     for v in variants:
         ag = make_agent(v, g_v, h, cfg)
         ag.reset(torch.zeros(1, 2))
@@ -131,11 +138,19 @@ def main(argv=None):
         control_loop(ag, 1, 3)                 # first calls: compile (compiled variants)
         compile_s[v] = time.perf_counter() - t0
         agents[v] = ag
-        wall, cpu, rows = timed(lambda: control_loop(ag, 1, args.steps1), args.repeats)
+    # interleaved repeats (A B C A B C ...): load changes hit every variant alike
+    rows = {v: [] for v in variants}
+    for _ in range(args.repeats):
+        for v in variants:
+            rows[v].append(control_loop(agents[v], 1, args.steps1))
+    base = None
+    for v in variants:
+        wall = statistics.median(r[0] for r in rows[v])
+        cpu = statistics.median(r[1] for r in rows[v])
+        best = min(r[0] for r in rows[v])
         base = base or wall
-        print(f"{v:18s} {compile_s[v]:9.1f} {wall * 1e6:13.1f} {cpu * 1e6:12.1f}  "
-              f"{' '.join(f'{r[0] * 1e6:.0f}' for r in rows)}   x{base / wall:.1f} vs first row",
-              flush=True)
+        print(f"{v:18s} {compile_s[v]:9.1f} {wall * 1e6:13.1f} {cpu * 1e6:12.1f} {best * 1e6:9.1f}  "
+              f"x{base / wall:.1f} vs first row", flush=True)
     print(f"load avg {load()}")
 
     if batches:

@@ -1,9 +1,10 @@
 """The compiled agent (torch_aif.inference.fast) computes the eager agent's numbers.
 
-Each compile costs tens of seconds on 2 CPU cores, so the compiled agents are built once per
-module (two graphs: float64 with every feature on at batch (3,), float32 at batch ()) and the
-comparisons run over a sequence of steps in the control loop. Bad-input tests fail in the eager
-validation before anything is compiled.
+Each compile costs seconds (inductor backend) to tens of seconds (dynamo backend) on 2 CPU
+cores, so the compiled agents are built once per module (inductor: float64 with every feature on
+at batch (3,), float32 at batch (); dynamo: float32 with guard skipping) and the comparisons run
+over a sequence of steps in the control loop. Bad-input tests fail in the eager validation
+before anything is compiled.
 """
 import pytest
 import torch
@@ -79,9 +80,14 @@ def run64():
 
 @pytest.fixture(scope="module")
 def run32():
-    # also covers the opt-in guard skipping (one compile serves both checks)
+    return _one_thread(_run_pair, torch.float32, (), AgentConfig(torque_limit=[2.0, 2.0]))
+
+
+@pytest.fixture(scope="module")
+def run32_dynamo():
+    # the torch.compile backend with the opt-in guard skipping (one compile serves both checks)
     return _one_thread(_run_pair, torch.float32, (), AgentConfig(torque_limit=[2.0, 2.0]),
-                       skip_guards=True)
+                       backend="dynamo", skip_guards=True)
 
 
 def _assert_rows_close(rows, rtol, atol):
@@ -115,10 +121,17 @@ def test_fast_equals_eager_float32(run32):
     assert rows[-1][0].abs().max() > 1e-3
 
 
-def test_skip_guards_sees_config_and_goal_changes(run32):
-    # with guards skipped, a changed config value or goal gain must still reach the graph
-    # (the static key forces a fully guarded call, which recompiles)
-    eager, fast, _ = run32
+def test_dynamo_backend_equals_eager_float32(run32_dynamo):
+    eager, fast, rows = run32_dynamo
+    assert fast.backend == "dynamo" and fast.skip_guards
+    _assert_rows_close(rows, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("which", ["run32", "run32_dynamo"])
+def test_config_and_goal_changes_reach_the_graph(which, request):
+    # a changed config value or goal gain must reach the compiled step: the inductor backend's
+    # key (and, with guards skipped, the dynamo backend's key) changes, so it traces anew
+    eager, fast, _ = request.getfixturevalue(which)
     obs = _observations((), torch.float32, 2, seed=7)
     eager.config.gn_gain = fast.config.gn_gain = 3e3     # (the two agents share one config)
     for ag in (eager, fast):
@@ -157,3 +170,101 @@ def test_bad_input_raises_before_compiling(run64):
     with pytest.raises(RuntimeError, match="reset"):
         fresh.step(good)
 
+
+
+# ---------------------------------------------------------------------------------------------
+# inductor backend: what its static key must see, and what it cannot trace
+# ---------------------------------------------------------------------------------------------
+def _pair64(batch=(3,), **fast_options):
+    g_v, h = _models(torch.float64)
+    cfg = AgentConfig(torque_limit=[2.0, 2.0])
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, **fast_options)
+    for ag in (eager, fast):
+        ag.reset(torch.full((*batch, 2), 0.2, dtype=torch.float64))
+        ag.set_goal(q_star=torch.tensor([0.1, -0.1], dtype=torch.float64))
+    return eager, fast
+
+
+def _steps_match(eager, fast, obs_list, tol=1e-10):
+    for o in obs_list:
+        torch.testing.assert_close(fast.step(o), eager.step(o), rtol=tol, atol=tol)
+
+
+def test_inplace_learning_and_new_parameters_are_seen():
+    eager, fast = _one_thread(_pair64)
+    obs = _observations((3,), torch.float64, 6, seed=3)
+    _one_thread(_steps_match, eager, fast, obs[:2])
+    assert len(fast._graphs) == 1
+    with torch.no_grad():                          # an optimizer step: values change in place
+        for p in fast.h.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    _one_thread(_steps_match, eager, fast, obs[2:4])
+    assert len(fast._graphs) == 1                  # in-place updates need no new graph
+    # a reassigned parameter (same shape): the registration hook makes the agent re-read the
+    # models, so the step uses the new tensor (old one no longer referenced by the graph inputs)
+    fast.h[0].weight = nn.Parameter(torch.randn_like(fast.h[0].weight))
+    _one_thread(_steps_match, eager, fast, obs[4:])
+
+
+def test_noncontiguous_observation_and_large_batch_blas_path():
+    # batch 12 > small_gemm_rows: the products stay BLAS calls; a transposed (non-contiguous)
+    # observation has other strides, which are part of the key (Inductor's size asserts are off)
+    eager, fast = _one_thread(_pair64, batch=(12,), small_gemm_rows=4)
+    obs = _observations((12,), torch.float64, 3, seed=4)
+    _one_thread(_steps_match, eager, fast, obs[:2])
+    o = dict(obs[2])
+    o["q"] = o["q"].t().contiguous().t()
+    assert not o["q"].is_contiguous()
+    _one_thread(_steps_match, eager, fast, [o])
+    assert len(fast._graphs) == 2
+
+
+def test_learner_predictor_traces_and_keeps_matching_while_learning():
+    from torch_aif.learners import make_predictor
+    torch.manual_seed(0)
+    g_v = make_predictor("mlp", 2, 2, hidden=(16, 16)).double()
+    h = make_predictor("mlp", 6, 2, hidden=(16, 16), warmup=32).double()
+    cfg = AgentConfig(torque_limit=[2.0, 2.0])
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    for ag in (eager, fast):
+        ag.reset(torch.full((2,), 0.2, dtype=torch.float64))
+    obs = _observations((), torch.float64, 4, seed=6)
+    _one_thread(_steps_match, eager, fast, obs[:2])
+    x = torch.randn(64, 6, dtype=torch.float64)
+    w0 = h.net[0].weight.clone()
+    h.update(x, torch.tanh(x[:, :2]))              # Adam steps and normalizer statistics
+    assert not torch.equal(w0, h.net[0].weight)
+    _one_thread(_steps_match, eager, fast, obs[2:])
+    assert len(fast._graphs) == 1
+
+
+class _BranchyModel(nn.Module):
+    """Branches in Python on a buffer's value: cannot be traced with fake tensors."""
+
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(6, 2).double()
+        self.register_buffer("gain", torch.ones((), dtype=torch.float64))
+
+    def forward(self, x):
+        return self.lin(x) * (2.0 if float(self.gain) > 0 else 1.0)
+
+
+def test_untraceable_model_names_the_dynamo_backend():
+    g_v, _ = _models(torch.float64)
+    fast = FastAgent(g_v=g_v, h=_BranchyModel(), config=AgentConfig())
+    fast.reset(torch.zeros(2, dtype=torch.float64))
+    with pytest.raises(RuntimeError, match="backend='dynamo'"):
+        fast.step(_observations((), torch.float64, 1)[0])
+
+
+def test_backend_options_are_checked():
+    g_v, h = _models(torch.float32)
+    with pytest.raises(ValueError, match="backend"):
+        FastAgent(g_v=g_v, h=h, backend="xla")
+    with pytest.raises(ValueError, match="dynamo"):
+        FastAgent(g_v=g_v, h=h, skip_guards=True)
+    with pytest.raises(ValueError, match="small_gemm_rows"):
+        FastAgent(g_v=g_v, h=h, small_gemm_rows=-1)

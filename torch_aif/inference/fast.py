@@ -1,37 +1,65 @@
-"""A compiled agent: the same pure step (:func:`~torch_aif.inference.agent.agent_step`) under ``torch.compile``.
+"""A compiled agent: the library's own pure step (:func:`~torch_aif.inference.agent.agent_step`), compiled.
 
 Nothing here re-implements the math. :func:`fast_step` is the readable path's own code
 (``as_sensor_sample`` -> ``Precisions.values`` -> ``agent_step``) gathered into one function of
-tensors, and :class:`FastAgent` runs ``torch.compile(fast_step)`` instead of calling it eagerly.
-The compiled step computes the same numbers as :class:`ActiveInferenceAgent` (to rounding;
+tensors, and :class:`FastAgent` runs a compiled version of it instead of calling it eagerly. The
+compiled step computes the same numbers as :class:`ActiveInferenceAgent` (to rounding;
 ``tests/inference/test_fast.py`` checks float64 and float32).
 
 Why compile (measured in ``bench/bench_agent.py``, ``docs/perf_notes.md``): at small batch one
 eager step is a few hundred tiny ATen calls through ``torch.func``'s dispatcher layers (grad
-over a double-VJP, a batched JVP for ``dh/da``), so its cost is Python and dispatch overhead, not
-arithmetic. ``torch.compile(fullgraph=True)`` traces the ``torch.func`` transforms away, leaving
-one graph of fused C++ loops plus a few GEMM calls.
+over a double-VJP, a batched VJP for ``dh/da``), so its cost is Python and dispatch overhead, not
+arithmetic (~1.4e5 FLOP per arm).
+
+Two backends, same step:
+
+* ``backend="inductor"`` (default): the step is traced once per static key by
+  ``make_fx`` (fake tensors) to a flat ATen graph -- the ``torch.func`` transforms are traced
+  away -- with the models' parameters and buffers as graph *inputs* (through
+  ``torch.func.functional_call``, so in-place learning is seen), and the graph is compiled by
+  Inductor (``torch._inductor.compile``). On CPU, matrix products with at most
+  ``small_gemm_rows`` rows per product (all of them at batch 1) are decomposed into
+  broadcast-multiply-sum loops while tracing, so Inductor fuses the *whole* step into a single
+  C++ kernel instead of ~30 BLAS calls. The call then runs without Dynamo: no guards, no
+  graph-break machinery; the agent itself keys the compiled graphs (see "What is a static key").
+* ``backend="dynamo"``: ``torch.compile(fast_step, fullgraph=True)``, Dynamo's guards check every
+  call (safe against any change, ~4-6x slower at batch 1 here). ``skip_guards=True`` skips the
+  guard evaluation under the agent's own key (opt-in, see :class:`FastAgent`).
+
+What is a static key (``backend="inductor"``): the graph is specialized on, and looked up by,
+the observation/belief layout (which fields are present, shapes, dtypes, device), every
+``AgentConfig`` field, the goals' type, form, gains and target layout, the enabled precisions,
+the torque limit's layout, the torch thread count, and the models' structure (for each of
+``g_v``, ``h`` and the precisions: the names, shapes, dtypes and devices of all parameters and
+buffers, and each submodule's type, ``training`` flag and plain ``int/float/bool/str``
+attributes). The structure is re-read whenever any ``nn.Module`` in the process registers or
+reassigns a parameter, buffer or submodule (PyTorch's global registration hooks); in-place
+updates of parameter and buffer *values* (an optimizer step, ``load_state_dict``) need nothing,
+since they are graph inputs. Not seen: a change of a model's plain Python attribute that is not
+accompanied by such a registration (call :meth:`FastAgent.retrace` after one). A model that
+branches in Python on tensor *values* (``int(buffer)``, as the GP and LWPR predictors do)
+cannot be traced with fake tensors; the agent says so and ``backend="dynamo"`` serves it.
 
 CONVENTIONS
 -----------
 * Shapes as in :class:`ActiveInferenceAgent`: belief and action ``(..., n)``, observation fields
   ``q, qd (..., n)``, ``v, vd (..., d_v)``, ``visible (...)``.
-* ``dynamic=False`` (default): one compiled graph per batch shape / dtype / set of present
-  observation fields / configuration; a change triggers a recompile (seconds), not an error.
-  Changing a goal's *target values* does not recompile; changing its form or gains, or the
-  torch thread count (``torch.set_num_threads``, a global Dynamo guards), does.
+* One compiled graph per static key; a change compiles a new one (seconds), not an error.
+  Changing a goal's *target values* does not recompile; changing its form or gains does.
 * Validation (shapes, dtypes) runs eagerly with the library's own checks whenever the layout of
   the observation changes, so bad input raises the same ``ValueError``/``TypeError`` as the eager
   agent; NaN samples are dropped inside the compiled graph exactly as in the eager one.
 """
 from __future__ import annotations
 
+import copy
 import types
 from collections.abc import Mapping
 from typing import Optional
 
 import torch
 from torch import nn
+from torch.fx.experimental.proxy_tensor import make_fx
 
 from .agent import ActiveInferenceAgent, AgentConfig, AgentState, agent_step
 from .free_energy import Precisions, as_sensor_sample
@@ -97,62 +125,274 @@ def _private_copy(fn):
     return types.FunctionType(code, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
 
 
-def _field(obs, name):
-    if isinstance(obs, Mapping):
-        return obs.get(name)
-    return getattr(obs, name, None)
-
-
 def _layout(x):
-    """Hashable description of one observation field (what a recompile / re-validation keys on)."""
+    """Hashable description of one tensor argument (what a recompile / re-validation keys on)."""
     if x is None:
         return None
     if torch.is_tensor(x):
-        return (tuple(x.shape), x.dtype, x.device)
+        return (x.shape, x.stride(), x.dtype, x.device)
     return type(x)
 
 
+# ---------------------------------------------------------------------------------------------
+# backend="inductor": trace to ATen once, compile with Inductor, call without Dynamo
+# ---------------------------------------------------------------------------------------------
+#: matrix products with at most this many rows per product are decomposed into fused loops (CPU)
+SMALL_GEMM_ROWS = 8
+
+BACKENDS = ("inductor", "dynamo")
+
+#: Inductor options of the inductor backend (overridable per agent with ``options``). Shapes and
+#: strides of every graph input are part of the agent's key, so Inductor's per-call size/stride
+#: asserts are redundant and switched off. ``cpp_wrapper``: the graph's driver code (buffer
+#: allocation, the kernel call) in C++ instead of Python.
+TRACED_INDUCTOR_OPTIONS = {"size_asserts": False, "cpp_wrapper": True}
+
+_aten = torch.ops.aten
+_STRUCTURE_EPOCH = [0]      # bumped whenever any nn.Module registers a parameter/buffer/submodule
+_HOOKS_INSTALLED = [False]
+
+
+def _bump_epoch(*_args):
+    _STRUCTURE_EPOCH[0] += 1
+
+
+def _install_structure_hooks() -> None:
+    """Global module registration hooks (once per process): they only bump a counter."""
+    if _HOOKS_INSTALLED[0]:
+        return
+    from torch.nn.modules import module as _m
+    _m.register_module_parameter_registration_hook(_bump_epoch)
+    _m.register_module_buffer_registration_hook(_bump_epoch)
+    _m.register_module_module_registration_hook(_bump_epoch)
+    _HOOKS_INSTALLED[0] = True
+
+
+def small_gemm_decompositions(max_rows: int = SMALL_GEMM_ROWS) -> dict:
+    """``make_fx`` decompositions of ``mm / addmm / bmm`` into ``(a[..., :, None] * b[..., None, :, :]).sum(-2)``.
+
+    Applied only to products whose left factor has at most ``max_rows`` rows (``a (..., M, K)``,
+    ``M <= max_rows``); larger ones stay BLAS calls (returning ``NotImplemented`` keeps the op).
+    At batch 1 every product of the agent step is ``(1..2) x 64 @ 64 x 64``: as loops, Inductor
+    fuses them with the surrounding element-wise work into one C++ kernel.
+    """
+    def mm(a, b):
+        if a.shape[-2] > max_rows:
+            return NotImplemented
+        return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
+
+    def addmm(c, a, b, *, beta=1, alpha=1):
+        if a.shape[-2] > max_rows:
+            return NotImplemented
+        return beta * c + alpha * (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
+
+    return {_aten.mm.default: mm, _aten.bmm.default: mm, _aten.addmm.default: addmm}
+
+
+_PRIMITIVES = (int, float, bool, str)
+
+
+def _module_structure(model):
+    """``(signature, names, tensors)`` of a model: what the traced graph is specialized on.
+
+    ``names``/``tensors``: all parameters and buffers (``functional_call`` names), the graph
+    inputs. ``signature``: their names, shapes, dtypes, devices, and each submodule's type,
+    ``training`` flag and plain attributes. A non-module callable is a constant of the graph
+    (keyed by identity).
+    """
+    if not isinstance(model, nn.Module):
+        return (id(model),), (), ()
+    named = list(model.named_parameters()) + list(model.named_buffers())
+    names = tuple(n for n, _ in named)
+    tensors = tuple(t for _, t in named)
+    subs = tuple((type(sub), sub.training,
+                  tuple((k, v) for k, v in vars(sub).items() if type(v) in _PRIMITIVES))
+                 for sub in model.modules())
+    sig = (id(model), subs, tuple((n, tuple(t.shape), t.dtype, t.device) for n, t in named))
+    return sig, names, tensors
+
+
+def _layout_all(state) -> tuple:
+    """Layouts (shape, strides, dtype, device) of the belief state tensors."""
+    return tuple(_layout(x) for x in state)
+
+
+def _frozen(x):
+    """Hashable copy of a configuration value (lists -> tuples)."""
+    if isinstance(x, (list, tuple)):
+        return tuple(_frozen(v) for v in x)
+    if isinstance(x, dict):
+        return tuple(sorted((k, _frozen(v)) for k, v in x.items()))
+    return x
+
+
+class TracedStep:
+    """The agent step for one static key: ``make_fx`` to ATen, then ``torch._inductor.compile``.
+
+    ``inputs`` (a flat tuple of tensors, in this order): every model tensor of ``g_v``, ``h`` and
+    the precisions (``_module_structure`` order); ``mu, mu1, mu2, a, diverged``; the present
+    observation fields of ``q, qd, v, vd, visible``; the applied action (if given); the goal
+    targets; the torque limit (if any). Outputs: ``(AgentState, E (..., 1 + n_terms))`` with
+    ``E[..., 0] = F`` and ``E[..., 1 + i]`` the term ``term_names[i]``.
+    """
+
+    def __init__(self, agent, structures, present: tuple, has_applied: bool, has_limit: bool,
+                 inputs: tuple, small_gemm_rows: int, options: Optional[dict]):
+        g_v, h, prec_mod = agent.g_v, agent.h, agent.precisions
+        goals, cfg = tuple(agent.goals), agent.config
+        sizes = [len(s[1]) for s in structures]
+        self.term_names: list = []
+
+        def bind(model, names, tensors):
+            if not isinstance(model, nn.Module):
+                return model
+            params = dict(zip(names, tensors))
+            return lambda *args: torch.func.functional_call(model, params, args)
+
+        def flat(*xs):
+            xs = list(xs)
+            models = []
+            for (_, names, _), k in zip(structures, sizes):
+                models.append((names, xs[:k]))
+                xs = xs[k:]
+            gv_fn = bind(g_v, *models[0])
+            h_fn = bind(h, *models[1])
+            prec = bind(prec_mod, *models[2])(xs[0])
+            state = AgentState(*xs[:5])
+            xs = xs[5:]
+            obs = dict(zip(present, xs[:len(present)]))
+            xs = xs[len(present):]
+            applied = xs.pop(0) if has_applied else None
+            gls = []
+            for g in goals:
+                g2 = copy.copy(g)
+                g2.target = xs.pop(0)
+                gls.append(g2)
+            limit = xs.pop(0) if has_limit else None
+            sample = as_sensor_sample(obs, state.mu.shape[-1], state.mu.shape[:-1], state.mu,
+                                      check=False)
+            new, F, terms = agent_step(state, sample, gv_fn, h_fn, prec, tuple(gls), cfg, limit,
+                                       applied)
+            self.term_names[:] = list(terms)
+            # F and its terms as one (..., 1 + n_terms) output: fewer tensors cross the call
+            return (*new, torch.stack([F, *terms.values()], dim=-1))
+
+        decomp = (small_gemm_decompositions(small_gemm_rows)
+                  if inputs[sum(sizes)].device.type == "cpu" and small_gemm_rows > 0 else {})
+        try:
+            gm = make_fx(flat, tracing_mode="fake", decomposition_table=decomp)(*inputs)
+        except Exception as e:  # noqa: BLE001 -- re-raised with the cause and the way out
+            msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+            raise RuntimeError(
+                f"FastAgent(backend='inductor') could not trace the agent step with fake tensors "
+                f"({type(e).__name__}: {msg[:300]}). A model probably branches in Python on "
+                f"tensor values (e.g. int(buffer)); use FastAgent(..., backend='dynamo') for "
+                f"such models.") from e
+        self.graph = gm
+        self.fn = torch._inductor.compile(gm, list(inputs), options=dict(options or {}))
+
+    def __call__(self, inputs: tuple):
+        out = self.fn(*inputs)
+        return AgentState(*out[:5]), out[5]
+
+
 class FastAgent(ActiveInferenceAgent):
-    """:class:`ActiveInferenceAgent` whose ``step`` runs the compiled :func:`fast_step`.
+    """:class:`ActiveInferenceAgent` whose ``step`` runs a compiled :func:`fast_step`.
 
-    Same constructor arguments (plus the compile settings of :func:`compile_step`), same
-    ``reset`` / ``set_goal`` / ``belief`` / ``free_energy`` / ``diverged``, same numbers. The first
-    step for a new batch shape / dtype compiles (tens of seconds on 2 CPU cores); later steps run
-    the compiled graph. Build one from an existing agent with :func:`compile_agent`.
+    Same constructor arguments (plus the compile settings), same ``reset`` / ``set_goal`` /
+    ``belief`` / ``free_energy`` / ``diverged``, same numbers. The first step for a new static key
+    (batch shape, dtype, configuration, ...) traces and compiles (~5-15 s on 2 CPU cores with
+    ``backend="inductor"``, 20-100 s with ``"dynamo"``); later steps run the compiled graph.
+    Build one from an existing agent with :func:`compile_agent`.
 
-    ``skip_guards=True`` (opt-in) removes most of the per-call overhead of ``torch.compile``'s
-    guards (about a quarter of a batch-1 step): after one fully guarded call, later calls whose
-    *static key* is unchanged run under ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``.
-    The static key, recomputed in Python every step, covers what the compiled graph specializes
-    on: the observation/belief layout, every ``AgentConfig`` field, the goals' type, form, gains
-    and target layout, the enabled precisions, the torque limit's layout, the identity of
-    ``g_v``/``h``, their parameters' shapes and dtypes and the values of their 0-dim buffers
-    (counters such as ``RunningNormalizer.count`` that a model may branch on; reading them is one
-    host sync each, so this option is meant for CPU). Anything outside the key (for instance a
-    non-tensor attribute of a custom model changed in place) is not seen: keep the default
-    ``False`` unless the batch-1 latency matters.
+    Args:
+        backend: ``"inductor"`` (default; trace + Inductor, no Dynamo at call time, keyed by the
+            agent, see the module docstring) or ``"dynamo"`` (``torch.compile``, guarded).
+        small_gemm_rows: (inductor, CPU) products with at most this many rows are decomposed
+            into fused loops (:func:`small_gemm_decompositions`); 0 keeps every BLAS call.
+        options: Inductor options (inductor backend: default none; dynamo backend: default
+            :data:`DEFAULT_INDUCTOR_OPTIONS`).
+        mode, dynamic: ``torch.compile`` settings (dynamo backend only).
+        skip_guards: (dynamo backend, opt-in) after one fully guarded call, later calls with an
+            unchanged static key run under ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``.
+            The key is the inductor backend's key plus the values of the models' 0-dim buffers
+            (one host sync each: meant for CPU).
     """
 
     def __init__(self, g_v: nn.Module, h: nn.Module, config: Optional[AgentConfig] = None,
-                 precisions: Optional[Precisions] = None, *, mode: Optional[str] = None,
+                 precisions: Optional[Precisions] = None, *, backend: str = "inductor",
+                 small_gemm_rows: int = SMALL_GEMM_ROWS, mode: Optional[str] = None,
                  dynamic: bool = False, options: Optional[dict] = None,
                  skip_guards: bool = False):
         super().__init__(g_v=g_v, h=h, config=config, precisions=precisions)
-        self._compiled = compile_step(mode=mode, dynamic=dynamic, options=options)
+        if backend not in BACKENDS:
+            raise ValueError(f"FastAgent: backend must be one of {BACKENDS}, got {backend!r}")
+        if backend == "inductor" and (mode not in (None, "default") or dynamic or skip_guards):
+            raise ValueError("FastAgent: mode, dynamic and skip_guards apply to backend='dynamo' only")
+        if int(small_gemm_rows) < 0:
+            raise ValueError(f"FastAgent: small_gemm_rows must be >= 0, got {small_gemm_rows}")
+        self.backend = backend
+        self.small_gemm_rows = int(small_gemm_rows)
+        self._options = options
         self._validated = None  # layout of the last observation that passed the eager checks
+        if backend == "dynamo":
+            self._compiled = compile_step(mode=mode, dynamic=dynamic, options=options)
+        else:
+            _install_structure_hooks()
         self.skip_guards = bool(skip_guards)
-        self._guarded_key = None  # static key of the last call made with full guards
+        self._guarded_key = None  # static key of the last call made with full guards (dynamo)
+        self._graphs: dict = {}   # static key -> TracedStep (inductor)
+        self._structures = None   # (epoch, structures of g_v, h, precisions)
+        self._last_key = self._last_entry = None   # key and graph of the last traced step
+        self._last_out = self._last_state_layout = None   # last output state and its layout
+        self._last_energies = None                 # (E (..., 1 + n_terms), term names)
+
+    # ------------------------------------------------------------------ keys
+    def _config_key(self) -> tuple:
+        """The non-model, non-layout part of the static key (see the module docstring)."""
+        goals = tuple((type(g), tuple(v for v in vars(g).values() if not isinstance(v, Tensor)),
+                       _layout(g.target)) for g in self.goals)
+        return (torch.get_num_threads(), tuple(vars(self.config).values()), goals,
+                tuple(self.precisions.enabled.values()), _layout(self._limit))
+
+    def _model_structures(self):
+        """Structures of ``g_v``, ``h``, precisions; re-read only after a module registration."""
+        epoch = _STRUCTURE_EPOCH[0]
+        if self._structures is None or self._structures[0] != epoch:
+            structures = tuple(_module_structure(m) for m in (self.g_v, self.h, self.precisions))
+            self._structures = (epoch, structures, tuple(t for s in structures for t in s[2]),
+                                tuple(s[0] for s in structures))
+        return self._structures
 
     def _static_key(self, layout) -> tuple:
-        """Everything non-tensor the compiled graph is specialized on (see the class docstring)."""
-        goals = tuple((type(g), tuple((k, v) for k, v in vars(g).items() if not torch.is_tensor(v)),
-                       _layout(g.target)) for g in self.goals)
-        models = tuple((id(m), tuple((p.shape, p.dtype) for p in m.parameters()),
-                        tuple(b.item() for b in m.buffers() if b.dim() == 0))
-                       if isinstance(m, nn.Module) else (id(m),) for m in (self.g_v, self.h))
-        return (layout, torch.get_num_threads(), tuple(vars(self.config).values()), goals,
-                tuple(self.precisions.enabled.items()), id(self.precisions),
-                _layout(self._limit), models)
+        """Dynamo backend's skip-guards key: layout, config key, model structures, 0-dim buffer values."""
+        models = tuple((s[0], tuple(t.item() for t in s[2] if t.dim() == 0))
+                       for s in (_module_structure(m) for m in (self.g_v, self.h)))
+        return (layout, self._config_key(), id(self.precisions), models)
+
+    def retrace(self) -> None:
+        """Forget every compiled graph (inductor backend): the next step traces and compiles anew.
+
+        Needed only after changing a plain Python attribute of a model in place (see the module
+        docstring); everything else is detected.
+        """
+        self._graphs.clear()
+        self._structures = None
+        self._last_key = self._last_entry = None
+        self._last_out = self._last_state_layout = None
+
+    # ------------------------------------------------------------------ step
+    def reset(self, *args, **kwargs) -> None:
+        super().reset(*args, **kwargs)
+        self._last_energies = None
+
+    @property
+    def free_energy(self) -> dict:
+        """Last step's free energy: ``{"total": F (...), <term name>: (...), ...}``."""
+        if self._last_energies is not None:
+            E, names = self._last_energies
+            return {"total": E[..., 0], **{n: E[..., i + 1] for i, n in enumerate(names)}}
+        return super().free_energy
 
     def step(self, observation, applied_action: Optional[Tensor] = None) -> Tensor:
         """Perceive ``observation`` and return the next action ``a (..., n)`` (see the base class)."""
@@ -160,48 +400,89 @@ class FastAgent(ActiveInferenceAgent):
         mu = state.mu
         if observation is None:
             raise TypeError("observation is None")
-        fields = [_field(observation, k) for k in _FIELDS]
-        layout = (tuple(_layout(x) for x in fields), _layout(applied_action), tuple(mu.shape),
-                  mu.dtype)
+        if isinstance(observation, Mapping):
+            fields = [observation.get(k) for k in _FIELDS]
+        else:
+            fields = [getattr(observation, k, None) for k in _FIELDS]
+        if fields[4] is not None and not torch.is_tensor(fields[4]):
+            fields[4] = torch.as_tensor(fields[4], device=mu.device)
+        layout = (tuple(map(_layout, fields)), _layout(applied_action), mu.shape, mu.dtype)
         if layout != self._validated:
             # the library's own checks, eagerly (raise ValueError/TypeError naming the field)
             as_sensor_sample(observation, mu.shape[-1], mu.shape[:-1], mu, check=True)
             if applied_action is not None:
                 self._check_applied_action(applied_action, mu)
             self._validated = layout
-        q, qd, v, vd, visible = fields
-        if visible is not None and not torch.is_tensor(visible):
-            visible = torch.as_tensor(visible, device=mu.device)
         if applied_action is not None:
             applied_action = applied_action.to(mu)
-        args = (state, q, qd, v, vd, visible, applied_action, self.precisions, self.g_v, self.h,
-                self.goals, self.config, self._limit)
         with torch.no_grad():
-            if self.skip_guards:
-                key = self._static_key(layout)
-                if key == self._guarded_key:
-                    with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
-                        new, F, terms = self._compiled(*args)
-                else:  # first call with this key: full guards (recompiles if needed)
-                    new, F, terms = self._compiled(*args)
-                    self._guarded_key = key
-            else:
-                new, F, terms = self._compiled(*args)
+            if self.backend == "inductor":
+                new, E, names = self._step_traced(state, fields, applied_action, layout)
+                out = self._commit(new, None, {})
+                self._last_energies = (E, names)
+                return out
+            new, F, terms = self._step_dynamo(state, fields, applied_action, layout)
+        self._last_energies = None
         return self._commit(new, F, terms)
 
+    def _step_traced(self, state, fields, applied, layout):
+        """One step through the traced graph of this static key (traced and compiled on a miss)."""
+        _, structures, model_tensors, model_sigs = self._model_structures()
+        mu = state.mu
+        inputs = (*model_tensors, *state,
+                  *[x if k == "visible" else x.to(mu) for k, x in zip(_FIELDS, fields)
+                    if x is not None],
+                  *(() if applied is None else (applied,)),
+                  *[g.target for g in self.goals],
+                  *(() if self._limit is None else (self._limit,)))
+        # the belief state is normally the last graph's own output (known layout)
+        state_layout = self._last_state_layout if state is self._last_out else _layout_all(state)
+        key = (layout, self._config_key(), model_sigs, state_layout)
+        entry = self._last_entry
+        if key != self._last_key:
+            frozen = _frozen(key)
+            entry = self._graphs.get(frozen)
+            if entry is None:
+                present = tuple(k for k, x in zip(_FIELDS, fields) if x is not None)
+                entry = TracedStep(self, structures, present, applied is not None,
+                                   self._limit is not None, inputs, self.small_gemm_rows,
+                                   {**TRACED_INDUCTOR_OPTIONS, **(self._options or {})})
+                self._graphs[frozen] = entry
+            self._last_key, self._last_entry = key, entry
+        new, E = entry(inputs)
+        self._last_out, self._last_state_layout = new, state_layout
+        return new, E, entry.term_names
 
-def compile_agent(agent: ActiveInferenceAgent, mode: Optional[str] = None, dynamic: bool = False,
-                  options: Optional[dict] = None, skip_guards: bool = False) -> FastAgent:
+    def _step_dynamo(self, state, fields, applied, layout):
+        q, qd, v, vd, visible = fields
+        args = (state, q, qd, v, vd, visible, applied, self.precisions, self.g_v, self.h,
+                self.goals, self.config, self._limit)
+        if self.skip_guards:
+            key = self._static_key(layout)
+            if key == self._guarded_key:
+                with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+                    return self._compiled(*args)
+            out = self._compiled(*args)   # first call with this key: full guards
+            self._guarded_key = key
+            return out
+        return self._compiled(*args)
+
+
+def compile_agent(agent: ActiveInferenceAgent, backend: str = "inductor",
+                  small_gemm_rows: int = SMALL_GEMM_ROWS, mode: Optional[str] = None,
+                  dynamic: bool = False, options: Optional[dict] = None,
+                  skip_guards: bool = False) -> FastAgent:
     """A :class:`FastAgent` sharing ``agent``'s models, precisions, config, goals and state.
 
     The models are shared, not copied: a learner that keeps training ``g_v``/``h`` in place is
     seen by the compiled step (parameters are graph inputs, so updating their values does not
-    recompile).
+    recompile). Settings as in :class:`FastAgent`.
     """
     if not isinstance(agent, ActiveInferenceAgent):
         raise TypeError(f"compile_agent expects an ActiveInferenceAgent, got {type(agent).__name__}")
-    fast = FastAgent(agent.g_v, agent.h, agent.config, agent.precisions, mode=mode,
-                     dynamic=dynamic, options=options, skip_guards=skip_guards)
+    fast = FastAgent(agent.g_v, agent.h, agent.config, agent.precisions, backend=backend,
+                     small_gemm_rows=small_gemm_rows, mode=mode, dynamic=dynamic,
+                     options=options, skip_guards=skip_guards)
     fast.state = agent.state
     fast.goals = agent.goals
     fast._limit = agent._limit

@@ -128,6 +128,10 @@ class Precisions(nn.Module):
             out[name] = p
         return out
 
+    def forward(self, like: Optional[Tensor] = None) -> dict:
+        """Same as :meth:`values` (so ``torch.func.functional_call`` can swap the parameters)."""
+        return self.values(like)
+
     def extra_repr(self) -> str:
         parts = []
         for name in MODALITIES:

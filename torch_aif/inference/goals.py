@@ -30,6 +30,7 @@ from typing import Optional
 import torch
 
 from .free_energy import Belief, model_jacobian
+from .linalg import spd_solve
 
 Tensor = torch.Tensor
 
@@ -46,8 +47,8 @@ def damped_pseudo_inverse_direction(J: Tensor, err: Tensor, damping: float) -> T
     JJt = J @ J.transpose(-1, -2)                                           # (..., m, m)
     lam = damping * JJt.diagonal(dim1=-2, dim2=-1).sum(-1) / m + 1e-12      # (...)
     eye = torch.eye(m, dtype=J.dtype, device=J.device)
-    w = torch.linalg.solve(JJt + lam[..., None, None] * eye, err.unsqueeze(-1))
-    return (J.transpose(-1, -2) @ w).squeeze(-1)
+    w = spd_solve(JJt + lam[..., None, None] * eye, err)                  # (..., m)
+    return (J.transpose(-1, -2) @ w.unsqueeze(-1)).squeeze(-1)
 
 
 class _Goal:

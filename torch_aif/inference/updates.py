@@ -18,6 +18,7 @@ import torch
 
 from .free_energy import (Belief, SensorSample, free_energy_terms, h_input, model_jacobian,
                           model_jvp)
+from .linalg import spd_solve
 
 Tensor = torch.Tensor
 
@@ -165,7 +166,7 @@ def direct_action_step(belief: Belief, action: Tensor, h, p_h: Tensor, damping: 
     JtJ = JT @ J
     lam = damping * JtJ.diagonal(dim1=-2, dim2=-1).sum(-1) / n + 1e-12
     eye = torch.eye(n, dtype=J.dtype, device=J.device)
-    delta = torch.linalg.solve(JtJ + lam[..., None, None] * eye, -dF_da.unsqueeze(-1)).squeeze(-1)
+    delta = spd_solve(JtJ + lam[..., None, None] * eye, -dF_da)
     return delta, dF_da
 
 

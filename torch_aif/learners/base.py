@@ -54,10 +54,15 @@ class RunningNormalizer(nn.Module):
 
     @property
     def std(self) -> torch.Tensor:
-        if float(self.count) < 2:
-            return torch.ones_like(self.mean)
-        var = self.m2 / (self.count.to(self.m2.dtype) - 1)
-        return var.clamp_min(0).sqrt().clamp_min(self.eps)
+        """``sqrt(m2 / (count - 1))`` (clamped to ``eps``), or ones before the second sample.
+
+        Written without a data-dependent Python branch (``torch.where`` on the count), so a traced
+        or compiled forward pass does not specialize on how many samples have been seen.
+        """
+        n = self.count.to(self.m2.dtype)
+        var = self.m2 / (n - 1).clamp_min(1)
+        std = var.clamp_min(0).sqrt().clamp_min(self.eps)
+        return torch.where(n >= 2, std, torch.ones_like(std))
 
     def freeze(self) -> None:
         self.frozen.fill_(True)
