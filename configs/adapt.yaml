@@ -24,3 +24,5 @@ online:
   recent_window: 2.0
   new_fraction: 0.75    # while acting: 3/4 of each mini-batch from the newest samples
   steps_per_update: 20
+  change_factor: 10.0   # a jump of the prequential h error > 10x its baseline = the body changed:
+                        # h forgets its stored samples (mlp: replay buffer); 0 = off

@@ -38,6 +38,11 @@ BAD = [
     ("perceive", ["settle=5", "duration=2"], "settle", "< duration"),
     ("adapt", ["attach_at=50", "duration=40"], "attach_at", "in (0"),
     ("adapt", ["h=analytic"], "h.kind", "analytic"),
+    ("adapt", ["online.change_factor=0.5"], "online.change_factor", "> 1"),  # detector factor
+    ("adapt", ["online.change_window=0"], "online.change_window", "> 0"),
+    ("adapt", ["h=gp", "online.readout_window=2"], "online.readout_window", "h.kind=mlp"),
+    ("reach", ["learn_online=true", "h=lwpr", "online.readout_window=2"], "online.readout_window", "h.kind=mlp"),
+    ("adapt", ["online.readout_ridge=0"], "online.readout_ridge", "> 0"),
     ("learn", ["dtype=float16"], "dtype", "one of"),
     ("learn", ["learn.oscillator.options.b=1"], "learn.oscillator.options.b", "+"),
     ("learn", ["+learn.oscillator.options.zeta=1"], "learn.oscillator.options.zeta", "unknown option"),

@@ -97,8 +97,11 @@ def test_reach_goal_of_wrong_size_exits_2(tmp_path, capsys):
 def test_adapt_and_crash_resume(tmp_path, learned, monkeypatch):
     args = [*MLP, f"pretrained={learned[0]}", "duration=0.2", "attach_at=0.1", "goal_period=0.1",
             "online.sample_period=0.004", "online.update_period=0.02", "online.recent_window=0.04",
-            "checkpoint_period=0.04", "tensorboard=true"]
+            "checkpoint_period=0.04", "tensorboard=true",
+            # change detection with windows short enough to run (and be checkpointed) here
+            "online.change_window=0.02", "online.change_min_baseline=0.04", "online.change_holdoff=0.04"]
     d, m = _run("adapt", tmp_path, *args, name="ref")
+    assert isinstance(m["changes_detected_at_s"], list)
     assert COMMON | {"h_err_pre", "recovery_time_s", "reach_success_before", "reach_success_after"} <= m.keys()
     assert TRAJ | {"h_err", "t_h_err"} <= _traj(d).keys()
     assert (d / "fig_adapt.png").is_file()

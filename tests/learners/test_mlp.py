@@ -98,3 +98,83 @@ def test_new_fraction_one_trains_on_newest_only():
     b.update(x[200:], y[200:])
     with torch.no_grad():
         assert torch.equal(a(x), b(x))
+
+
+# ---------------------------------------------------------------------------------------------
+# readout adaptation (learning while acting)
+# ---------------------------------------------------------------------------------------------
+def _trained(seed=0):
+    torch.manual_seed(seed)
+    h = MLPPredictor(3, 2, hidden=(16, 16), warmup=200, steps_per_update=4, seed=seed)
+    x = torch.randn(600, 3, dtype=torch.float64).float()
+    y = torch.stack([torch.sin(x[:, 0]) + x[:, 1], torch.cos(x[:, 2]) * x[:, 0]], -1)
+    for i in range(0, 600, 50):
+        h.update(x[i:i + 50], y[i:i + 50])
+    return h, x, y
+
+
+def test_readout_fit_equals_an_independent_ridge_solution():
+    h, x, y = _trained()
+    h.enable_readout_adaptation(window=40, ridge=0.5)
+    lin = h.net[-1]
+    theta0 = torch.cat([lin.weight, lin.bias[:, None]], 1).detach().double().numpy()
+    hidden = [m.weight.detach().clone() for m in h.net[:-1] if hasattr(m, "weight")]
+    y2 = 1.5 * y + 0.3                                     # the body changed
+    for i in range(0, 60, 5):                              # 60 samples through a 40-sample window
+        h.update(x[i:i + 5], y2[i:i + 5])
+    # reference: numpy ridge regression on the last 40 samples' features, towards theta0
+    import numpy as np
+    with torch.no_grad():
+        z = h.net[:-1](h.norm_x.normalize(x[20:60])).double().numpy()
+        t = h.norm_y.normalize(y2[20:60]).double().numpy()
+    P = np.concatenate([z, np.ones((40, 1))], 1)
+    A = P.T @ P + 0.5 * np.eye(P.shape[1])
+    theta = np.linalg.solve(A, P.T @ t + 0.5 * theta0.T).T
+    np.testing.assert_allclose(lin.weight.detach().double().numpy(), theta[:, :-1], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(lin.bias.detach().double().numpy(), theta[:, -1], rtol=1e-4, atol=1e-5)
+    for m, w in zip([m for m in h.net[:-1] if hasattr(m, "weight")], hidden):
+        assert torch.equal(m.weight, w)                    # hidden layers frozen
+
+
+def test_readout_adaptation_reaches_the_models_own_floor():
+    # y -> 1.5 y + 0.3 is linear in the outputs, so a refit readout can represent it exactly on
+    # top of the trained features: after 200 samples the error on other samples of the same
+    # distribution is back at the trained model's own error (scaled by 1.5^2), from ~4x above it
+    h_ro, x, y = _trained()
+    h_sgd, _, _ = _trained()
+    held_x, held_y = x[200:400], y[200:400]
+    with torch.no_grad():
+        floor = 1.5 ** 2 * float(((h_ro(held_x) - held_y) ** 2).mean())
+        before = float(((h_ro(held_x) - (1.5 * held_y + 0.3)) ** 2).mean())
+    h_ro.enable_readout_adaptation(window=200, ridge=1.0)
+    y2 = 1.5 * y + 0.3
+    for i in range(0, 200, 5):
+        for hh in (h_ro, h_sgd):
+            hh.update(x[i:i + 5], y2[i:i + 5])
+    with torch.no_grad():
+        err = {name: float(((hh(held_x) - 1.5 * held_y - 0.3) ** 2).mean())
+               for name, hh in (("ro", h_ro), ("sgd", h_sgd))}
+    assert before > 2 * floor
+    assert err["ro"] < 1.1 * floor, (err, floor)
+    assert err["ro"] < err["sgd"], err
+
+
+def test_readout_mode_round_trips_and_old_checkpoints_load():
+    h, x, y = _trained()
+    h.enable_readout_adaptation(window=30, ridge=2.0)
+    h.update(x[:7], 2 * y[:7])
+    sd = h.state_dict()
+    h2 = MLPPredictor(3, 2, hidden=(16, 16), warmup=200, seed=0)
+    h2.load_state_dict(sd)                                 # mode restored from the checkpoint
+    assert h2.readout_window == 30 and float(h2.ro_ridge) == 2.0
+    for hh in (h, h2):
+        hh.update(x[7:20], 2 * y[7:20])
+    assert torch.equal(h(x[:50]), h2(x[:50]))
+    old = {k: v for k, v in sd.items() if not k.startswith("ro_")}   # written before the mode
+    h3 = MLPPredictor(3, 2, hidden=(16, 16), warmup=200, seed=0)
+    h3.load_state_dict(old)
+    assert h3.readout_window == 0
+    with pytest.raises(ValueError, match="window"):
+        h3.enable_readout_adaptation(window=-1)
+    with pytest.raises(ValueError, match="ridge"):
+        h3.enable_readout_adaptation(window=10, ridge=0.0)

@@ -24,7 +24,7 @@ import torch
 
 from . import figures
 from .build import agent_state, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
-from .learn import obtain_models, set_learner_knobs
+from .learn import OnlineH, enable_readout, make_change_detector, obtain_models
 from .perceive import _Obs, _obs_dict, free_energy_scalars
 from .reach import random_joint_goals
 from .runs import Recorder, Run, progress
@@ -49,8 +49,11 @@ def run_adapt(cfg, run_dir=None) -> dict:
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
-    set_learner_knobs(h, new_fraction=cfg.online.new_fraction, steps_per_update=cfg.online.steps_per_update)
     n, dt = arm.n_dof, cfg.sim.dt
+    online = OnlineH(h, dt, cfg.online.sample_period, cfg.online.update_period, arm.q_lower, arm.q_upper,
+                     cfg.online.new_fraction, cfg.online.steps_per_update,
+                     make_change_detector(cfg.online))
+    enable_readout(h, cfg.online)
     sim = build_sim(cfg.sim, arm, camera, (1,), cfg.seed)
     obs = sim.reset()
     agent = build_agent(cfg.agent, g_v, h, arm, act=True)
@@ -61,15 +64,12 @@ def run_adapt(cfg, run_dir=None) -> dict:
     total = round(cfg.duration / dt)
     k_attach = round(cfg.attach_at / dt)
     k_goal = max(1, round(cfg.goal_period / dt))
-    every_sample = max(1, round(cfg.online.sample_period / dt))
-    every_update = max(every_sample, round(cfg.online.update_period / dt))
     window = max(1, round(cfg.online.recent_window / cfg.online.sample_period))
     every_log = max(1, round(cfg.log_period / dt))
     every_ckpt = max(1, round(cfg.checkpoint_period / dt))
 
     rec, errs = Recorder(), Recorder()
-    st = {"prev": None, "prev2": None, "xs": [], "ys": [], "sq": [], "qdd_var": None,
-          "pre_y": [], "goal_results": [], "attached": False}
+    st = {"sq": [], "qdd_var": None, "pre_y": [], "goal_results": [], "attached": False}
     k = 0
     ckpt = run.load()
     if ckpt is not None and "sim" in ckpt:
@@ -78,6 +78,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
         sim.set_state(ckpt["sim"])
         load_agent_state(agent, ckpt["agent"])
         h.load_state_dict(ckpt["h"])
+        online.load_state_dict(ckpt["online"])
         rec.load_state_dict(ckpt["rec"])
         errs.load_state_dict(ckpt["errs"])
         st = ckpt["st"]
@@ -86,7 +87,20 @@ def run_adapt(cfg, run_dir=None) -> dict:
         torch.set_rng_state(ckpt["torch_rng"])
     agent.set_goal(q_star=goals[min(k // k_goal, n_goals - 1)][None])
     run.open_writer(k)
-    last = {}
+
+    def prequential(X, Y):
+        """Error of each new sample before ``h`` learns it, normalised by the pre-payload qdd variance."""
+        with torch.no_grad():
+            se = (h(X) - Y) ** 2
+        if not st["attached"]:
+            st["pre_y"].append(Y.clone())
+            allY = torch.cat(st["pre_y"])
+            if allY.shape[0] > 1:
+                st["qdd_var"] = allY.var(0, unbiased=False).clamp_min(1e-12)
+        var = st["qdd_var"] if st["qdd_var"] is not None else Y.new_ones(n)
+        st["sq"].extend((se / var).mean(-1).tolist())
+        st["sq"] = st["sq"][-window:]
+
     t_acc = 0.0
     with progress(total, cfg.progress, f"adapt {cfg.h.kind}", initial=k) as bar:
         while k < total:
@@ -97,37 +111,10 @@ def run_adapt(cfg, run_dir=None) -> dict:
             a = agent.step(obs)
             obs = sim.step(a)
             k += 1
-            # stream the sample of step k-1 (central difference of the sensed velocity)
-            p, p2 = st["prev"], st["prev2"]
-            if p is not None and p2 is not None and (k - 1) % every_sample == 0:
-                y = (obs.qd - p2["qd"]) / (2 * dt)
-                x = torch.cat([0.5 * (p["tau"] + obs.tau), p["q"], p["qd"]], -1)
-                keep = torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device)
-                for qq in (p2["q"], p["q"], obs.q):  # no samples at a joint stop (see learn.stream_sample)
-                    keep &= ((qq > arm.q_lower + 1e-3) & (qq < arm.q_upper - 1e-3)).all(-1)
-                if bool(keep.any()):
-                    st["xs"].append(x[keep].reshape(-1, 3 * n)), st["ys"].append(y[keep].reshape(-1, n))
-            st["prev2"], st["prev"] = p, {"q": obs.q.clone(), "qd": obs.qd.clone(), "tau": obs.tau.clone()}
-            if k % every_update == 0 and st["xs"]:
-                X, Y = torch.cat(st["xs"]), torch.cat(st["ys"])
-                st["xs"], st["ys"] = [], []
-                with torch.no_grad():
-                    se = ((h(X) - Y) ** 2)                      # prequential: before learning X
-                if not st["attached"]:
-                    st["pre_y"].append(Y.clone())
-                    allY = torch.cat(st["pre_y"])
-                    if allY.shape[0] > 1:
-                        st["qdd_var"] = allY.var(0, unbiased=False).clamp_min(1e-12)
-                var = st["qdd_var"] if st["qdd_var"] is not None else Y.new_ones(n)
-                st["sq"].extend((se / var).mean(-1).tolist())
-                st["sq"] = st["sq"][-window:]
-                t_up = time.perf_counter()
-                s = h.update(X, Y)
+            if online.step(obs, before_update=prequential) is not None:
                 recent = sum(st["sq"]) / len(st["sq"])
                 errs.append(t=obs.t, h_err=recent)
-                last = {"adapt/h_nmse_recent": recent, "learn/h/update_ms": 1e3 * (time.perf_counter() - t_up)}
-                last.update({f"learn/h/{kk}": float(v) for kk, v in s.items() if isinstance(v, (int, float))})
-                run.scalars(k, last)
+                run.scalars(k, {"adapt/h_nmse_recent": recent, **online.last_stats})
             if k % k_goal == 0 or k == total:
                 gi = (k - 1) // k_goal
                 e = float((obs.q_true - goals[min(gi, n_goals - 1)]).norm())
@@ -154,6 +141,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
                 run.scalars(k, sc)
             if k % every_ckpt == 0 or k == total:
                 run.save({"step": k, "sim": sim.get_state(), "agent": agent_state(agent), "h": h.state_dict(),
+                          "online": online.state_dict(),
                           "rec": rec.state_dict(), "errs": errs.state_dict(), "st": st, "obs": _obs_dict(obs),
                           "torch_rng": torch.get_rng_state()})
             bar.update(1)
@@ -176,6 +164,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
         "reach_success_before": sum(before) / len(before) if before else float("nan"),
         "reach_success_after": sum(after) / len(after) if after else float("nan"),
         "goal_errors": [e for _, e in gr], "goal_times": [t for t, _ in gr],
+        "changes_detected_at_s": list(online.changes),
     }
     if learn_metrics is not None:
         metrics["learn_nmse_h"] = learn_metrics["nmse_h"]

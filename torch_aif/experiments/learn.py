@@ -326,6 +326,14 @@ def set_learner_knobs(h, **knobs) -> None:
             setattr(h, name, type(getattr(h, name))(val))
 
 
+def enable_readout(h, online) -> None:
+    """Switch ``h`` to readout adaptation when ``online.readout_window > 0`` (seconds; mlp only,
+    checked at config load by ``schemas.check_readout``)."""
+    if online.readout_window > 0:
+        h.enable_readout_adaptation(max(1, round(online.readout_window / online.sample_period)),
+                                    online.readout_ridge)
+
+
 class OnlineH:
     """Keeps learning ``h`` from the agent's own stream while it acts (reach, adapt).
 
@@ -334,10 +342,16 @@ class OnlineH:
     samples since the last one. ``step(obs)`` is called once per simulator step *after* it;
     ``step`` returns the samples just handed to ``h`` (``X, Y``) or ``None``. Its state is a dict
     of tensors and lists (checkpointable).
+
+    Change detection (``change`` = a :class:`~torch_aif.learners.change.ChangeDetector`, or
+    ``None``): before each update the new samples are scored by ``h`` (prequential squared error
+    per joint, normalised by the running variance of ``qdd`` on this stream, averaged); a declared
+    change makes ``h`` forget its stored samples (``h.forget_samples()``) and is recorded in
+    ``changes`` (simulated time of the update, s).
     """
 
     def __init__(self, h, dt: float, sample_period: float, update_period: float, q_lower, q_upper,
-                 new_fraction=None, steps_per_update=None):
+                 new_fraction=None, steps_per_update=None, change=None):
         self.h, self.dt = h, dt
         set_learner_knobs(h, new_fraction=new_fraction, steps_per_update=steps_per_update)
         self.every_sample = max(1, round(sample_period / dt))
@@ -346,6 +360,22 @@ class OnlineH:
         self.st = StreamState()
         self.k = 0
         self.last_stats: dict = {}
+        self.change = change
+        self.changes: list = []
+        self.y_stats = [0.0, None, None]   # count, sum, sum of squares of qdd (per joint)
+
+    def _prequential_error(self, X, Y) -> float:
+        """Mean over samples and joints of ``(h(X) - Y)^2 / var(qdd)`` (before ``h`` learns X)."""
+        n, s, ss = self.y_stats
+        Yd = Y.detach().double()
+        s = Yd.sum(0) if s is None else s + Yd.sum(0)
+        ss = (Yd ** 2).sum(0) if ss is None else ss + (Yd ** 2).sum(0)
+        n = n + Yd.shape[0]
+        self.y_stats = [n, s, ss]
+        var = (ss / n - (s / n) ** 2).clamp_min(1e-12)
+        with torch.no_grad():
+            se = (self.h(X).double() - Yd) ** 2
+        return float((se / var).mean())
 
     def step(self, obs, before_update=None):
         self.k += 1
@@ -361,16 +391,40 @@ class OnlineH:
                 X, Y = torch.cat(xs), torch.cat(ys)
                 if before_update is not None:
                     before_update(X, Y)       # e.g. prequential error, before h learns X
+                changed = False
+                if self.change is not None and self.change.update(self._prequential_error(X, Y)):
+                    self.changes.append(self.k * self.dt)
+                    self.h.forget_samples()
+                    changed = True
                 t0 = time.perf_counter()
                 s = self.h.update(X, Y)
                 self.last_stats = {f"learn/h/{k}": float(v) for k, v in s.items() if isinstance(v, (int, float))}
                 self.last_stats["learn/h/update_ms"] = 1e3 * (time.perf_counter() - t0)
+                if self.change is not None:
+                    self.last_stats["learn/h/change_detected"] = float(changed)
                 out = (X, Y)
         return out
 
     def state_dict(self) -> dict:
-        return {"k": self.k, "stream": self.st.state_dict()}
+        return {"k": self.k, "stream": self.st.state_dict(), "changes": list(self.changes),
+                "y_stats": list(self.y_stats),
+                "change": None if self.change is None else self.change.state_dict()}
 
     def load_state_dict(self, d) -> None:
         self.k = int(d["k"])
         self.st.load_state_dict(d["stream"])
+        self.changes = list(d.get("changes", []))
+        self.y_stats = list(d.get("y_stats", [0.0, None, None]))
+        if self.change is not None and d.get("change") is not None:
+            self.change.load_state_dict(d["change"])
+
+
+def make_change_detector(online):
+    """A :class:`ChangeDetector` from the ``online`` config (``None`` when ``change_factor`` is 0)."""
+    if not online.change_factor:
+        return None
+    from torch_aif.learners.change import ChangeDetector
+    per = online.update_period
+    return ChangeDetector(online.change_factor, max(1, round(online.change_window / per)),
+                          max(1, round(online.change_min_baseline / per)),
+                          max(1, round(online.change_holdoff / per)))

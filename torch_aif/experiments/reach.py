@@ -18,7 +18,7 @@ import torch
 from . import figures
 from .build import agent_state, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
 from .config import ConfigError
-from .learn import OnlineH, obtain_models
+from .learn import OnlineH, enable_readout, make_change_detector, obtain_models
 from .perceive import _Obs, _obs_dict, belief_scalars
 from .runs import Recorder, Run, progress
 
@@ -106,7 +106,9 @@ def run_reach(cfg, run_dir=None) -> dict:
     online = None
     if cfg.learn_online and cfg.h.kind != "analytic":
         online = OnlineH(h, dt, cfg.online.sample_period, cfg.online.update_period, arm.q_lower, arm.q_upper,
-                         cfg.online.new_fraction, cfg.online.steps_per_update)
+                         cfg.online.new_fraction, cfg.online.steps_per_update,
+                         make_change_detector(cfg.online))
+        enable_readout(h, cfg.online)
     total = max(1, round(cfg.duration / dt))
     every_log = max(1, round(cfg.log_period / dt))
     every_ckpt = max(1, round(cfg.checkpoint_period / dt))

@@ -358,14 +358,39 @@ class OnlineLearning:
     # its optimiser steps per update (mlp: MLPPredictor.new_fraction / steps_per_update)
     new_fraction: Optional[float] = None
     steps_per_update: Optional[int] = None
+    # mlp only: > 0 switches h to readout adaptation (MLPPredictor.enable_readout_adaptation):
+    # hidden layers frozen, the last layer refit by ridge regression on the newest
+    # readout_window seconds of samples, towards the readout it had before (weight readout_ridge)
+    readout_window: float = 0.0
+    readout_ridge: float = 1.0
+    # change detection (learners.change.ChangeDetector): a change of the body is declared when
+    # the mean prequential h error over the last change_window s exceeds change_factor x its mean
+    # over the earlier updates (at least change_min_baseline s of them); h then forgets its
+    # stored samples (mlp: the replay buffer); nothing is tested for change_holdoff s after.
+    # change_factor: 0 = off.
+    change_factor: float = 0.0
+    change_window: float = 0.5
+    change_min_baseline: float = 3.0
+    change_holdoff: float = 5.0
 
     def check(self, prefix: str) -> None:
-        for k in ("sample_period", "update_period", "recent_window"):
+        for k in ("sample_period", "update_period", "recent_window", "readout_ridge",
+                  "change_window", "change_min_baseline", "change_holdoff"):
             gt0(prefix, k, getattr(self, k))
+        ge0(prefix, "readout_window", self.readout_window)
+        if self.change_factor != 0 and not self.change_factor > 1:
+            raise ConfigError(f"{prefix}change_factor: must be 0 (off) or > 1, got {self.change_factor}")
         if self.new_fraction is not None and not 0.0 <= self.new_fraction <= 1.0:
             raise ConfigError(f"{prefix}new_fraction: must be in [0, 1], got {self.new_fraction}")
         if self.steps_per_update is not None:
             ge(prefix, "steps_per_update", self.steps_per_update, 1)
+
+
+def check_readout(prefix: str, online: OnlineLearning, h_kind: str) -> None:
+    """Readout adaptation is a mode of the mlp learner only."""
+    if online.readout_window > 0 and h_kind != "mlp":
+        raise ConfigError(f"{prefix}online.readout_window: readout adaptation needs h.kind=mlp, "
+                          f"got h.kind={h_kind!r} (set it to 0)")
 
 
 @dataclass
@@ -384,6 +409,8 @@ class ReachConfig(RunConfig):
         super().check(prefix)
         check_pretrained(prefix, self.pretrained)
         gt0(prefix, "duration", self.duration)
+        if self.learn_online:
+            check_readout(prefix, self.online, self.h.kind)
 
 
 @dataclass
@@ -415,6 +442,7 @@ class AdaptConfig(RunConfig):
             raise ConfigError(f"{prefix}payload.mass: must be > 0 for adapt, got {self.payload.mass}")
         if self.h.kind == "analytic":
             raise ConfigError(f"{prefix}h.kind: adapt learns h online, it cannot be analytic")
+        check_readout(prefix, self.online, self.h.kind)
 
 
 @dataclass

@@ -156,5 +156,14 @@ class Predictor(nn.Module, abc.ABC):
         """Learn from finite ``x (N, d_in)``, ``y (N, d_out)``. Analytic predictors do nothing."""
         return {}
 
+    def forget_samples(self) -> int:
+        """Drop the stored samples the learner trains on (the body changed: they are now wrong).
+
+        The model itself (its current predictions) is kept. Returns how many samples were
+        dropped; the default (learners that keep no samples, or keep them as the model itself,
+        such as the GP's support set) drops nothing.
+        """
+        return 0
+
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, out_features={self.out_features}"

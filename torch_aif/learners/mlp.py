@@ -21,8 +21,22 @@ Continual training (one call of ``update(x, y)`` with ``N`` new samples):
    of the workspace;
 3. the loss is the mean squared error in normalised output coordinates.
 
+Readout adaptation (opt-in, :meth:`MLPPredictor.enable_readout_adaptation`, for learning
+while acting, e.g. after a payload change): the hidden layers are frozen and each ``update``
+refits only the last linear layer ``theta = [W | b] (d_out, H + 1)`` on the features
+``phi = [f_hidden(norm_x(x)), 1] (H + 1)`` of the newest ``window`` samples, by ridge regression
+towards the readout ``theta_0`` the network had when the mode was switched on:
+
+    theta^T = (Phi^T Phi + rho I)^-1 (Phi^T T + rho theta_0^T),   T = norm_y(y) (window, d_out)
+
+(windowed recursive least squares without forgetting-factor wind-up: directions the window does
+not excite stay at ``theta_0``). A change of the body that is smooth in the features (a payload
+changes ``M(q)`` and ``G(q)`` everywhere) is then tracked by a linear fit of a few hundred
+samples instead of many SGD steps that also move the features.
+
 The optimiser state is saved in ``state_dict`` (as extra state), so a restored predictor gives
-the same predictions *and* continues training in the same way.
+the same predictions *and* continues training in the same way; the readout window is a set of
+buffers, so it round-trips too.
 """
 from __future__ import annotations
 
@@ -120,6 +134,86 @@ class MLPPredictor(Predictor):
         self.register_buffer("n_steps", torch.zeros((), dtype=torch.long))
         self._opt = None  # created lazily so it follows .to() of the parameters
         self._opt_key = None
+        self._register_readout(0)
+
+    # ------------------------------------------------------------------ readout adaptation
+    def _register_readout(self, window: int) -> None:
+        """(Re)allocate the readout window buffers for ``window`` samples (0 = mode off)."""
+        w = self.net[-1].weight
+        f = w.shape[1] + 1
+        self.register_buffer("ro_phi", torch.zeros(window, f, dtype=w.dtype, device=w.device))
+        self.register_buffer("ro_t", torch.zeros(window, self.out_features, dtype=w.dtype,
+                                                 device=w.device))
+        self.register_buffer("ro_theta0", torch.zeros(self.out_features, f, dtype=w.dtype,
+                                                      device=w.device))
+        self.register_buffer("ro_count", torch.zeros((), dtype=torch.long, device=w.device))
+        self.register_buffer("ro_ridge", torch.tensor(1.0,
+                                                      dtype=torch.float64, device=w.device))
+
+    _READOUT_BUFFERS = ("ro_phi", "ro_t", "ro_theta0", "ro_count", "ro_ridge")
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # the readout window's size comes with the checkpoint (so a checkpoint written in readout
+        # mode restores the mode); a checkpoint from before the mode existed loads with it off
+        ro = {n: state_dict.get(prefix + n) for n in self._READOUT_BUFFERS}
+        if ro["ro_phi"] is None:
+            for n in self._READOUT_BUFFERS:
+                state_dict[prefix + n] = getattr(self, n)
+        elif ro["ro_phi"].shape[0] != self.readout_window:
+            self._register_readout(int(ro["ro_phi"].shape[0]))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    @property
+    def readout_window(self) -> int:
+        """Samples in the readout-adaptation window (0: the mode is off)."""
+        return self.ro_phi.shape[0]
+
+    def enable_readout_adaptation(self, window: int, ridge: float = 1.0) -> None:
+        """Switch ``update`` to readout adaptation (module doc) over the newest ``window`` samples.
+
+        ``ridge`` is ``rho`` (normalised units; the features are tanh/SiLU activations of order 1,
+        so ``rho = 1`` weighs ``theta_0`` like one sample). ``window = 0`` switches back to SGD.
+        The window and ``rho`` are buffers: ``load_state_dict`` of a checkpoint written in this
+        mode restores the mode.
+        """
+        if isinstance(window, bool) or not isinstance(window, int) or window < 0:
+            raise ValueError(f"MLPPredictor: readout window must be an int >= 0, got {window!r}")
+        if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge > 0):
+            raise ValueError(f"MLPPredictor: readout ridge must be a positive number, got {ridge!r}")
+        self._register_readout(int(window))
+        self.ro_ridge.fill_(float(ridge))
+
+    def _features(self, xn: torch.Tensor) -> torch.Tensor:
+        """``[f_hidden(xn), 1] (N, H + 1)``: the last hidden layer's activations and a bias column."""
+        z = self.net[:-1](xn)
+        return torch.cat([z, torch.ones_like(z[:, :1])], -1)
+
+    def _update_readout(self, x: torch.Tensor, y: torch.Tensor) -> dict:
+        """Push ``(phi, norm_y(y))`` into the window and refit the readout (module doc)."""
+        W, cap = self.ro_phi, self.readout_window
+        lin = self.net[-1]
+        with torch.no_grad():
+            if int(self.ro_count) == 0:
+                self.ro_theta0.copy_(torch.cat([lin.weight, lin.bias[:, None]], 1))
+            phi = self._features(self.norm_x.normalize(x)).to(W.dtype)
+            t = self.norm_y.normalize(y).to(W.dtype)
+            n0 = int(self.ro_count)
+            for i in range(phi.shape[0]):              # ring buffer (a few samples per call)
+                j = (n0 + i) % cap
+                self.ro_phi[j] = phi[i]
+                self.ro_t[j] = t[i]
+            self.ro_count += phi.shape[0]
+            n = min(int(self.ro_count), cap)
+            P, T = self.ro_phi[:n].double(), self.ro_t[:n].double()
+            rho = float(self.ro_ridge)
+            A = P.T @ P + rho * torch.eye(P.shape[1], dtype=torch.float64, device=P.device)
+            B = P.T @ T + rho * self.ro_theta0.double().T
+            theta = torch.linalg.solve(A, B).T                         # (d_out, H + 1)
+            lin.weight.copy_(theta[:, :-1].to(lin.weight.dtype))
+            lin.bias.copy_(theta[:, -1].to(lin.bias.dtype))
+            resid = float(((P @ theta.T - T) ** 2).mean())
+        return {"loss": resid, "loss_mean": resid, "lr": 0.0, "steps": 0.0,
+                "buffer": float(len(self.buffer)), "readout_window": float(n)}
 
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -158,6 +252,8 @@ class MLPPredictor(Predictor):
                 self.norm_x.freeze()
                 self.norm_y.freeze()
         self.buffer.add(x, y)
+        if self.readout_window > 0 and bool(self.norm_x.frozen):
+            return self._update_readout(x, y)
         opt = self._optimizer()
         n_new = int(round(self.new_fraction * self.batch_size))
         n_old = self.batch_size - n_new
@@ -180,6 +276,12 @@ class MLPPredictor(Predictor):
                 losses.append(float(loss.detach()))
         return {"loss": losses[-1], "loss_mean": sum(losses) / len(losses),
                 "lr": self.current_lr(), "steps": float(len(losses)), "buffer": float(len(self.buffer))}
+
+    def forget_samples(self) -> int:
+        """Clear the replay buffer (after a change of the body; see ``learners.change``)."""
+        n = len(self.buffer)
+        self.buffer.clear()
+        return n
 
     # ------------------------------------------------------------------ state
     def get_extra_state(self):

@@ -83,6 +83,16 @@ class ReplayBuffer(nn.Module):
         return (f"capacity={self.capacity}, x_dim={self.x_dim}, y_dim={self.y_dim}, "
                 f"policy={self.policy!r}, size={len(self)}")
 
+    @torch.no_grad()
+    def clear(self) -> None:
+        """Forget every stored sample (e.g. after the body changed: old samples are now wrong).
+
+        Capacity, policy and the sampler's random stream are kept; counting restarts at 0.
+        """
+        self.stamp.fill_(-1)
+        self.size.zero_()
+        self.n_added.zero_()
+
     # ------------------------------------------------------------------ add
     @torch.no_grad()
     def add(self, x: torch.Tensor, y: torch.Tensor) -> dict:

@@ -1,0 +1,77 @@
+"""Change detection on a learner's prequential error (torch_aif.learners.change) and forgetting."""
+import math
+import random
+
+import pytest
+import torch
+
+from torch_aif.learners import MLPPredictor, ReplayBuffer
+from torch_aif.learners.change import ChangeDetector
+
+
+def _noisy(level, n, rng, sigma=0.5):
+    """Log-normal errors around ``level`` (spread of a learner's per-update error)."""
+    return [level * math.exp(sigma * rng.gauss(0, 1)) for _ in range(n)]
+
+
+def test_no_change_on_a_stationary_or_improving_stream():
+    rng = random.Random(0)
+    det = ChangeDetector(factor=10, window=10, min_baseline=20, holdoff=100)
+    stream = [1.0 / (1 + 0.05 * i) for i in range(300)] + _noisy(0.05, 3000, rng)
+    assert not any(det.update(e) for e in stream)
+    assert det.n_changes == 0
+
+
+def test_a_jump_is_detected_once_per_change_then_the_baseline_restarts():
+    rng = random.Random(1)
+    det = ChangeDetector(factor=10, window=10, min_baseline=20, holdoff=50)
+    stream = _noisy(0.05, 300, rng) + _noisy(3.0, 200, rng) + _noisy(0.2, 300, rng) \
+        + _noisy(20.0, 100, rng)
+    hits = [i for i, e in enumerate(stream) if det.update(e)]
+    # first change at 300: the 10-update mean passes 10x the baseline within the window
+    assert len(hits) == 2, hits
+    assert 300 <= hits[0] < 310
+    # the baseline restarted on the post-change level (3.0, then 0.2): the drop to 0.2 is no
+    # change, the jump to 20 (100x the new baseline) at 800 is
+    assert 800 <= hits[1] < 810
+
+
+def test_non_finite_errors_count_as_changes_and_state_round_trips():
+    rng = random.Random(2)
+    a = ChangeDetector(factor=5, window=4, min_baseline=8, holdoff=10)
+    for e in _noisy(0.1, 30, rng):
+        a.update(e)
+    b = ChangeDetector(factor=5, window=4, min_baseline=8, holdoff=10)
+    b.load_state_dict(a.state_dict())
+    tail = _noisy(0.1, 5, rng) + [float("nan")] * 4 + _noisy(0.1, 20, rng)
+    assert [a.update(e) for e in tail] == [b.update(e) for e in tail]
+    assert a.n_changes == 1
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="factor"):
+        ChangeDetector(factor=1.0, window=2, min_baseline=2, holdoff=2)
+    with pytest.raises(ValueError, match="window"):
+        ChangeDetector(factor=3, window=0, min_baseline=2, holdoff=2)
+
+
+def test_forgetting_clears_the_replay_buffer_but_keeps_the_model():
+    buf = ReplayBuffer(10, 2, 1)
+    buf.add(torch.randn(15, 2), torch.randn(15, 1))
+    buf.clear()
+    assert len(buf) == 0
+    x_new = torch.randn(3, 2)
+    buf.add(x_new, torch.zeros(3, 1))
+    assert len(buf) == 3
+    xs, _ = buf.sample(50)                    # only the samples added after the clear
+    assert all(any(torch.equal(r, x) for x in x_new) for r in xs)
+
+    h = MLPPredictor(3, 2, hidden=(8,), warmup=10)
+    x = torch.randn(40, 3)
+    h.update(x, x[:, :2])
+    before = h(x)
+    assert h.forget_samples() == 40
+    assert len(h.buffer) == 0
+    assert torch.equal(h(x), before)          # the model itself is kept
+    h.update(x[:5], x[:5, :2])                # and it keeps learning from the new samples
+    assert len(h.buffer) == 5
