@@ -33,7 +33,7 @@ import warnings
 import gpytorch
 import torch
 
-from torch_aif.learners.gp import GPPredictor
+from torch_aif.learners.gp import GPPredictor, gpytorch_exact_reference
 
 D = torch.float64
 
@@ -66,33 +66,6 @@ def filled(m, gen):
     return p
 
 
-def gpytorch_reference(p):
-    m = int(p.n_support)
-    xn = (p.support_x[:m] - p.x_norm.mean) / p.x_norm.std
-    yn = ((p.support_y[:m] - p.y_norm.mean) / p.y_norm.std).T.contiguous()
-    bs = torch.Size([2])
-    cov = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=6, batch_shape=bs),
-                                       batch_shape=bs).double()
-    lik = gpytorch.likelihoods.GaussianLikelihood(
-        batch_shape=bs, noise_constraint=gpytorch.constraints.GreaterThan(1e-8)).double()
-    cov.base_kernel.lengthscale = p.lengthscale.detach()[:, None, :]
-    cov.outputscale = p.outputscale.detach()
-    lik.noise = p.noise.detach()[:, None]
-
-    class Ref(gpytorch.models.ExactGP):
-        def __init__(self):
-            super().__init__(xn.expand(2, m, 6), yn, lik)
-            self.mean_module = gpytorch.means.ZeroMean(batch_shape=bs)
-            self.covar_module = cov
-
-        def forward(self, x):
-            return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
-
-    model = Ref().eval()
-    lik.eval()
-    return model, lik
-
-
 def speed(sizes, threads, reps):
     torch.set_num_threads(threads)
     gen = torch.Generator().manual_seed(0)
@@ -123,7 +96,7 @@ def speed(sizes, threads, reps):
         t_fwd = timeit(lambda: p(x1), reps)
         t_jac = timeit(lambda: jac(x1), reps)
         # --- GPyTorch default predictive path with gradients on the same data
-        model, lik = gpytorch_reference(p)
+        model, lik = gpytorch_exact_reference(p)
         xn1 = ((x1 - p.x_norm.mean) / p.x_norm.std)
 
         def gp_full():
@@ -152,7 +125,7 @@ def speed(sizes, threads, reps):
         # switches from Cholesky to CG above 800 points, so compare with Cholesky forced
         with torch.no_grad():
             scale = p.y_norm.std[:, None] / p.x_norm.std[None, :]
-        model, lik = gpytorch_reference(p)
+        model, lik = gpytorch_exact_reference(p)
         with gpytorch.settings.max_cholesky_size(10 ** 6):
             err = (jac(x1) - gp_mean() * scale).abs().max().item()
         rows.append((m, t_upd, ins, t_ins, t_fwd, t_jac, t_gfull, t_gmean, err))

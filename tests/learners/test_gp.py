@@ -5,7 +5,7 @@ import gpytorch
 import pytest
 import torch
 
-from torch_aif.learners.gp import GPPredictor
+from torch_aif.learners.gp import GPPredictor, gpytorch_exact_reference
 
 BATCH_SHAPES = [(), (1,), (3,), (7,), (2, 3)]
 KERNELS = ["rbf", "matern52"]
@@ -88,30 +88,7 @@ def test_cached_mean_matches_gpytorch_exact_gp(kernel):
     """Independent reference: a fresh GPyTorch ExactGP on the same (normalised) support set with
     the same hyper-parameters, evaluated by GPyTorch's own predictive path."""
     p = stream(GPPredictor(2, 2, kernel=kernel, max_support=80).double(), 400, seed=2)
-    m = int(p.n_support)
-    xn = (p.support_x[:m] - p.x_norm.mean) / p.x_norm.std
-    yn = ((p.support_y[:m] - p.y_norm.mean) / p.y_norm.std).T.contiguous()  # (2, m)
-    bs = torch.Size([2])
-    base = (gpytorch.kernels.RBFKernel(ard_num_dims=2, batch_shape=bs) if kernel == "rbf" else
-            gpytorch.kernels.MaternKernel(nu=2.5, ard_num_dims=2, batch_shape=bs))
-    cov = gpytorch.kernels.ScaleKernel(base, batch_shape=bs).double()
-    lik = gpytorch.likelihoods.GaussianLikelihood(
-        batch_shape=bs, noise_constraint=gpytorch.constraints.GreaterThan(1e-8)).double()
-    cov.base_kernel.lengthscale = p.lengthscale.detach()[:, None, :]
-    cov.outputscale = p.outputscale.detach()
-    lik.noise = p.noise.detach()[:, None]
-
-    class Ref(gpytorch.models.ExactGP):
-        def __init__(self):
-            super().__init__(xn.expand(2, m, 2), yn, lik)
-            self.mean_module = gpytorch.means.ZeroMean(batch_shape=bs)
-            self.covar_module = cov
-
-        def forward(self, x):
-            return gpytorch.distributions.MultivariateNormal(self.mean_module(x),
-                                                             self.covar_module(x))
-
-    ref = Ref().eval()
+    ref, _ = gpytorch_exact_reference(p)
     xt = uniform(50, 3)
     with torch.no_grad(), gpytorch.settings.fast_pred_var(False), \
             gpytorch.settings.max_cholesky_size(10 ** 6):

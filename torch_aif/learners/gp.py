@@ -142,6 +142,32 @@ class _BatchExactGP(gpytorch.models.ExactGP):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
 
+def gpytorch_exact_reference(p: "GPPredictor"):
+    """A fresh GPyTorch ExactGP (one per output, float64, eval mode) on ``p``'s support set.
+
+    Built from new GPyTorch kernel and likelihood modules carrying ``p``'s hyper-parameter
+    values, on the normalised support set ``(x_n, y_n)``; returns ``(model, likelihood)``. Its
+    predictive distribution (GPyTorch's own path) is an independent reference for ``p``'s
+    cached fast path (tests, ``bench/bench_gp.py``). Call the model on normalised inputs expanded
+    to ``(d_out, N, d_in)``; outputs are in normalised units.
+    """
+    m, d, k = int(p.n_support), p.in_features, p.out_features
+    xn = ((p.support_x[:m] - p.x_norm.mean) / p.x_norm.std).double()
+    yn = ((p.support_y[:m] - p.y_norm.mean) / p.y_norm.std).T.contiguous().double()  # (k, m)
+    bs = torch.Size([k])
+    base = (gpytorch.kernels.RBFKernel(ard_num_dims=d, batch_shape=bs) if p.kernel == "rbf" else
+            gpytorch.kernels.MaternKernel(nu=2.5, ard_num_dims=d, batch_shape=bs))
+    cov = gpytorch.kernels.ScaleKernel(base, batch_shape=bs).double()
+    lik = gpytorch.likelihoods.GaussianLikelihood(
+        batch_shape=bs, noise_constraint=gpytorch.constraints.GreaterThan(1e-8)).double()
+    cov.base_kernel.lengthscale = p.lengthscale.detach().double()[:, None, :]
+    cov.outputscale = p.outputscale.detach().double()
+    lik.noise = p.noise.detach().double()[:, None]
+    model = _BatchExactGP(xn.expand(k, m, d), yn, lik, cov, bs).eval()
+    lik.eval()
+    return model, lik
+
+
 class GPPredictor(Predictor):
     """Online sparse-support GP regression ``x (..., d_in) -> y (..., d_out)`` (see module doc).
 
