@@ -1,4 +1,5 @@
 """Tests of the online Gaussian-process predictor (``torch_aif.learners.gp``)."""
+import copy
 import math
 
 import gpytorch
@@ -269,3 +270,36 @@ def test_bad_shapes_raise():
         p.update(torch.zeros(4, 2), torch.zeros(4, 3))
     with pytest.raises(TypeError):
         GPPredictor(2, 2, unknown_option=1)
+
+
+def test_forgetting_replaces_contradicted_stale_points():
+    """After forget_samples, samples of a changed function that the GP gets wrong remove the
+    correlated old support points: on the changed function the forgetting GP ends far closer
+    than the same GP without forgetting, whose old points conflict with the new ones."""
+    gen = torch.Generator().manual_seed(0)
+    f_old = lambda x: torch.stack([torch.sin(2 * x[:, 0]) * x[:, 1], torch.cos(x[:, 0] + x[:, 1])], -1)  # noqa: E731
+    f_new = lambda x: 1.4 * f_old(x) + 0.3  # noqa: E731
+    x0 = 2 * torch.rand(600, 2, generator=gen, dtype=torch.float64) - 1
+    base = GPPredictor(2, 2, max_support=150, warmup=200, refit_first=100).double()
+    for i in range(0, 600, 20):
+        base.update(x0[i:i + 20], f_old(x0[i:i + 20]))
+    keep, forget = copy.deepcopy(base), copy.deepcopy(base)
+    assert forget.forget_samples() == int(forget.n_support)
+    x1 = 2 * torch.rand(400, 2, generator=gen, dtype=torch.float64) - 1
+    for i in range(0, 400, 5):
+        for p in (keep, forget):
+            p.update(x1[i:i + 5], f_new(x1[i:i + 5]))
+    xt = 2 * torch.rand(300, 2, generator=gen, dtype=torch.float64) - 1
+    with torch.no_grad():
+        err = {name: float(((p(xt) - f_new(xt)) ** 2).mean()) for name, p in
+               (("keep", keep), ("forget", forget))}
+    stale_left = int(forget._stale().sum())
+    assert stale_left < int(base.n_support) // 2          # most old points were replaced
+    assert err["forget"] < 0.2 * err["keep"], err
+    # a checkpoint written before the buffer existed loads (nothing stale)
+    sd = {k: v for k, v in base.state_dict().items() if k != "stale_before"}
+    fresh = GPPredictor(2, 2, max_support=150, warmup=200, refit_first=100).double()
+    fresh.load_state_dict(sd)
+    assert int(fresh.stale_before) == 0
+    with pytest.raises(ValueError, match="forget_corr"):
+        GPPredictor(2, 2, forget_corr=1.5)

@@ -61,6 +61,18 @@ at 1e-6 of the outputscale its round-off exceeds the noise.)
   is then recomputed. Refits follow insertions: once the model stops being surprised, its
   hyper-parameters stop moving.
 
+FORGETTING
+----------
+After a change of the function (the body changed: :meth:`GPPredictor.forget_samples`, called by
+the experiments' change detector), the support points inserted before it are *stale*: they
+still define the predictions, but they conflict with the new data, and with a small noise two
+nearby points with different targets make the posterior oscillate wildly. So from then on
+(i) a streamed sample that the model gets wrong (standardised error above ``err_threshold``)
+first removes every stale support point whose kernel correlation with it exceeds
+``forget_corr`` for some output (then ``L`` is recomputed), and is then screened and inserted as
+usual; (ii) a full set evicts stale points first. The old body is thus replaced locally, where
+new data contradict it, and kept elsewhere until evicted.
+
 NORMALISATION
 -------------
 The base class's :class:`RunningNormalizer` instances observe the first ``warmup`` streamed samples and are
@@ -193,6 +205,10 @@ class GPPredictor(Predictor):
     * ``min_noise``: lower bound of the noise variance in normalised units (default 1e-6).
     * ``init_lengthscale``, ``init_outputscale``, ``init_noise``: initial hyper-parameters in
       normalised units (defaults 1.0, 1.0, 1e-2).
+    * ``forget_corr``: after :meth:`forget_samples`, a wrongly predicted sample removes the stale
+      support points correlated with it above this (default 0.1, i.e. within ~2.1 lengthscales
+      for the RBF kernel; 0.5 left conflicting neighbours in ``adapt`` and the posterior blew up,
+      see the README's adaptation table).
 
     ``update`` returns, besides the base's ``n``, ``rejected``, ``n_seen``: ``inserted``,
     ``evicted``, ``refits`` (this call), ``support`` (size now), and the mean ``noise``,
@@ -208,7 +224,7 @@ class GPPredictor(Predictor):
                  refit_every: int = 200, refit_steps: int = 30, refit_points: int = 300,
                  evict_batch: int | None = None, min_noise: float = 1e-6,
                  init_lengthscale: float = 1.0, init_outputscale: float = 1.0,
-                 init_noise: float = 1e-2):
+                 init_noise: float = 1e-2, forget_corr: float = 0.1):
         super().__init__(in_features, out_features)
         name = type(self).__name__
         if not isinstance(kernel, str) or kernel not in _KERNELS:
@@ -259,6 +275,10 @@ class GPPredictor(Predictor):
         self.refit_points = refit_points
         self.evict_batch = min(ints["evict_batch"], max_support)
         self.min_noise = float(min_noise)
+        if isinstance(forget_corr, bool) or not isinstance(forget_corr, (int, float)) \
+                or not 0.0 < forget_corr < 1.0:
+            raise ValueError(f"{name}: forget_corr must be in (0, 1), got {forget_corr!r}")
+        self.forget_corr = float(forget_corr)
 
         d_in, d_out = self.in_features, self.out_features
         bs = torch.Size([d_out])
@@ -296,8 +316,15 @@ class GPPredictor(Predictor):
         self._cache: dict = {}
         # smallest leave-one-out variance of a member when the set is full (admission floor)
         self.register_buffer("var_floor", torch.zeros(d_out))
+        # support points inserted before this insertion index are stale (forget_samples)
+        self.register_buffer("stale_before", torch.zeros((), dtype=torch.long))
         self.register_load_state_dict_post_hook(lambda module, _keys: module._sync())
         self._sync()
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints written before forget_samples existed: nothing stale
+        state_dict.setdefault(prefix + "stale_before", torch.zeros((), dtype=torch.long))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ------------------------------------------------------------------ hyper-parameters
     @property
@@ -489,6 +516,51 @@ class GPPredictor(Predictor):
         self.n_support += 1
         self.n_inserted += 1
 
+    # ------------------------------------------------------------------ forgetting
+    def forget_samples(self) -> int:
+        """Mark the whole support set stale (the body changed; see ``learners.change``).
+
+        The GP's support set *is* its model, so nothing is dropped at once (the predictions stay
+        those of the old body until data arrive). From now on (module doc, "forgetting"): a
+        streamed sample the model gets *wrong* (standardised error above ``err_threshold``)
+        removes the stale support points correlated with it above ``forget_corr`` before it is
+        inserted, and a full set evicts stale points first. Returns the number marked stale.
+        """
+        self.stale_before.copy_(self.n_inserted)
+        return int(self.n_support)
+
+    def _stale(self) -> torch.Tensor:
+        """``(m,)`` bool: support points inserted before the last ``forget_samples``."""
+        m = int(self.n_support)
+        return self.support_t[:m] < self.stale_before
+
+    def _remove(self, drop: torch.Tensor) -> int:
+        """Remove the support points where ``drop (m,)`` is True, then refactorise."""
+        m = int(self.n_support)
+        idx = torch.nonzero(~drop).flatten()
+        n = idx.numel()
+        if n == m:
+            return 0
+        for buf in (self.support_x, self.support_y, self.support_t):
+            buf[:n] = buf[:m][idx]
+            buf[n:m] = 0
+        self.n_support.fill_(n)
+        self.n_evicted += m - n
+        self._factorize()
+        return m - n
+
+    def _drop_conflicts(self, xn_wrong: torch.Tensor) -> int:
+        """Remove stale support points whose kernel correlation with any of ``xn_wrong (N, d)``
+        (normalised inputs the model got wrong) exceeds ``forget_corr`` for some output."""
+        stale = self._stale()
+        if xn_wrong.shape[0] == 0 or not bool(stale.any()):
+            return 0
+        m = int(self.n_support)
+        w = self._w
+        corr = ard_kernel(w["z"][:, :m], xn_wrong[None] / w["ls"][:, None, :], self.kernel)
+        conflict = (corr > self.forget_corr).any(-1).any(0) & stale      # (m,)
+        return self._remove(conflict) if bool(conflict.any()) else 0
+
     def _prune(self, count: int) -> None:
         """Remove ``count`` points (``eviction`` rule), then refactorise.
 
@@ -507,6 +579,7 @@ class GPPredictor(Predictor):
         Q = torch.cholesky_inverse(self.L)[:, :m, :m]  # (d_out, m, m)
         diag = Q.diagonal(dim1=-2, dim2=-1).clone()  # (d_out, m)
         alpha = self._alpha64()  # (d_out, m)
+        stale_first = self._stale()  # stale points go first (forget_samples), then the rule
         if self.eviction == "fifo":
             picks = torch.argsort(self.support_t[:m])[:count].tolist()
         else:
@@ -514,7 +587,8 @@ class GPPredictor(Predictor):
         cols = []  # (b, c) of the points removed so far
         for p in range(count):
             if picks is None:
-                score = (alpha / diag).square().sum(0).masked_fill(~keep, math.inf)
+                score = (alpha / diag).square().sum(0).masked_fill(stale_first & keep, -math.inf)
+                score = score.masked_fill(~keep, math.inf)
                 i = int(torch.argmin(score))
             else:
                 i = picks[p]
@@ -618,16 +692,20 @@ class GPPredictor(Predictor):
         xn, yn = self._norm64(x, y)  # (N, d), (d_out, N)
         n = xn.shape[0]
         keep_l = n == 1  # a single streamed sample (the agent's loop): reuse the screen's l
-        wants, l_1 = [], None
+        wants, wrongs, l_1 = [], [], None
         for s in range(0, n, 1024):  # chunks bound the (d_out, cap, rows) temporaries
             mean, var, l = self._predict64(xn[s:s + 1024])
             wants.append(self._wants(mean, var, yn[:, s:s + 1024]))
+            wrongs.append(((yn[:, s:s + 1024] - mean).square()
+                           > self.err_threshold ** 2 * (var + self._w["noise"][:, None])).any(0))
             if keep_l:
                 l_1 = (mean, var, l)
         cand = torch.nonzero(torch.cat(wants)).flatten().tolist()
         m0 = int(self.n_evicted)
         inserted = refits = 0
         fresh = True  # the batch screen is still valid for the next candidate
+        if int(self.stale_before) > 0 and self._drop_conflicts(xn[torch.cat(wrongs)]):
+            fresh = False  # the support set changed under the screen
         for i in cand:
             if int(self.n_support) >= self.max_support:
                 self._prune(self.evict_batch)
