@@ -268,3 +268,17 @@ def test_backend_options_are_checked():
         FastAgent(g_v=g_v, h=h, skip_guards=True)
     with pytest.raises(ValueError, match="small_gemm_rows"):
         FastAgent(g_v=g_v, h=h, small_gemm_rows=-1)
+
+
+def test_image_goal_and_sensory_action_path_match_eager():
+    # the image goal differentiates through the damped pseudo-inverse of J_gv (spd_solve) and
+    # the sensory action path through a one-step prediction: both traced and fused
+    g_v, h = _models(torch.float64)
+    cfg = AgentConfig(torque_limit=[2.0, 2.0], action_sensory="forward")
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    for ag in (eager, fast):
+        ag.reset(torch.full((2, 2), 0.2, dtype=torch.float64))
+        ag.set_goal(v_star=torch.tensor([310.0, 250.0], dtype=torch.float64))
+    _one_thread(_steps_match, eager, fast, _observations((2,), torch.float64, 6, seed=8))
+    assert set(fast.free_energy) == set(eager.free_energy)
