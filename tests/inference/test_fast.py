@@ -282,3 +282,19 @@ def test_image_goal_and_sensory_action_path_match_eager():
         ag.set_goal(v_star=torch.tensor([310.0, 250.0], dtype=torch.float64))
     _one_thread(_steps_match, eager, fast, _observations((2,), torch.float64, 6, seed=8))
     assert set(fast.free_energy) == set(eager.free_energy)
+
+
+def test_analytic_models_trace_and_match_eager():
+    # the ground-truth models: h holds its inertial parameters as buffers (graph inputs), g_v a
+    # pytorch-kinematics chain whose constant tensors are baked into the graph
+    from torch_aif.learners import analytic_g_v, analytic_h
+    from torch_aif.robot import DEFAULT_URDF, Arm, default_camera
+    arm = Arm.from_urdf(DEFAULT_URDF, dtype=torch.float64)
+    g_v, h = analytic_g_v(arm, default_camera(arm)), analytic_h(arm)
+    cfg = AgentConfig(torque_limit=[5.0, 5.0])
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    for ag in (eager, fast):
+        ag.reset(torch.full((2, 2), 0.2, dtype=torch.float64))
+        ag.set_goal(q_star=torch.tensor([0.1, -0.1], dtype=torch.float64))
+    _one_thread(_steps_match, eager, fast, _observations((2,), torch.float64, 4, seed=9))

@@ -36,7 +36,10 @@ attributes). The structure is re-read whenever any ``nn.Module`` in the process 
 reassigns a parameter, buffer or submodule (PyTorch's global registration hooks); in-place
 updates of parameter and buffer *values* (an optimizer step, ``load_state_dict``) need nothing,
 since they are graph inputs. Not seen: a change of a model's plain Python attribute that is not
-accompanied by such a registration (call :meth:`FastAgent.retrace` after one). A model that
+accompanied by such a registration (call :meth:`FastAgent.retrace` after one), and tensors a
+model holds outside its parameters and buffers (the constants of a pytorch-kinematics chain,
+say): they are baked into the graph as constants, so an in-place change of one is not seen
+either (``retrace()``). A model that
 branches in Python on tensor *values* (``int(buffer)``, as the GP and LWPR predictors do)
 cannot be traced with fake tensors; the agent says so and ``backend="dynamo"`` serves it.
 
@@ -280,7 +283,10 @@ class TracedStep:
         decomp = (small_gemm_decompositions(small_gemm_rows)
                   if inputs[sum(sizes)].device.type == "cpu" and small_gemm_rows > 0 else {})
         try:
-            gm = make_fx(flat, tracing_mode="fake", decomposition_table=decomp)(*inputs)
+            # tensors a model holds outside its parameters/buffers (e.g. the constants of a
+            # pytorch-kinematics chain) are baked into the graph as constants
+            gm = make_fx(flat, tracing_mode="fake", decomposition_table=decomp,
+                         _allow_non_fake_inputs=True)(*inputs)
         except Exception as e:  # noqa: BLE001 -- re-raised with the cause and the way out
             msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
             raise RuntimeError(
