@@ -222,9 +222,7 @@ class ActiveInferenceAgent(nn.Module):
     #: per-step bookkeeping attributes: plain Python values (never modules, parameters or
     #: buffers), so they bypass ``nn.Module.__setattr__``'s registration checks (~5 us each,
     #: a sizeable part of a compiled batch-1 step)
-    _PLAIN_ATTRS = frozenset({"state", "_last_F", "_last_terms", "_steps", "_validated",
-                              "_last_key", "_last_entry", "_guarded_key", "_structures",
-                              "_last_out", "_last_state_layout", "_last_energies"})
+    _PLAIN_ATTRS = frozenset({"state", "_last_F", "_last_terms", "_steps"})
 
     def __setattr__(self, name, value):
         if name in self._PLAIN_ATTRS:

@@ -88,12 +88,13 @@ def fast_step(state: AgentState, q: Optional[Tensor], qd: Optional[Tensor], v: O
 
     Exactly what :meth:`ActiveInferenceAgent.step` computes after validation: clean the sample
     (:func:`as_sensor_sample` with ``check=False``: non-finite / invisible samples masked),
-    read the precisions, and run :func:`agent_step`. This is the function that is compiled.
+    read the precisions (``precisions(mu)``: :class:`Precisions` or anything called like it),
+    and run :func:`agent_step`. This is the function both backends compile.
     """
     mu = state.mu
     obs = {"q": q, "qd": qd, "v": v, "vd": vd, "visible": visible}
     sample = as_sensor_sample(obs, mu.shape[-1], mu.shape[:-1], mu, check=False)
-    prec = precisions.values(mu)
+    prec = precisions(mu)
     return agent_step(state, sample, g_v, h, prec, goals, cfg, limit, applied)
 
 
@@ -224,8 +225,6 @@ def _frozen(x):
     """Hashable copy of a configuration value (lists -> tuples)."""
     if isinstance(x, (list, tuple)):
         return tuple(_frozen(v) for v in x)
-    if isinstance(x, dict):
-        return tuple(sorted((k, _frozen(v)) for k, v in x.items()))
     return x
 
 
@@ -258,9 +257,6 @@ class TracedStep:
             for (_, names, _), k in zip(structures, sizes):
                 models.append((names, xs[:k]))
                 xs = xs[k:]
-            gv_fn = bind(g_v, *models[0])
-            h_fn = bind(h, *models[1])
-            prec = bind(prec_mod, *models[2])(xs[0])
             state = AgentState(*xs[:5])
             xs = xs[5:]
             obs = dict(zip(present, xs[:len(present)]))
@@ -272,10 +268,9 @@ class TracedStep:
                 g2.target = xs.pop(0)
                 gls.append(g2)
             limit = xs.pop(0) if has_limit else None
-            sample = as_sensor_sample(obs, state.mu.shape[-1], state.mu.shape[:-1], state.mu,
-                                      check=False)
-            new, F, terms = agent_step(state, sample, gv_fn, h_fn, prec, tuple(gls), cfg, limit,
-                                       applied)
+            new, F, terms = fast_step(state, *(obs.get(k) for k in _FIELDS), applied,
+                                      bind(prec_mod, *models[2]), bind(g_v, *models[0]),
+                                      bind(h, *models[1]), tuple(gls), cfg, limit)
             self.term_names[:] = list(terms)
             # F and its terms as one (..., 1 + n_terms) output: fewer tensors cross the call
             return (*new, torch.stack([F, *terms.values()], dim=-1))
@@ -324,6 +319,10 @@ class FastAgent(ActiveInferenceAgent):
             The key is the inductor backend's key plus the values of the models' 0-dim buffers
             (one host sync each: meant for CPU).
     """
+
+    _PLAIN_ATTRS = ActiveInferenceAgent._PLAIN_ATTRS | {
+        "_validated", "_last_key", "_last_entry", "_guarded_key", "_structures", "_last_out",
+        "_last_state_layout", "_last_energies"}
 
     def __init__(self, g_v: nn.Module, h: nn.Module, config: Optional[AgentConfig] = None,
                  precisions: Optional[Precisions] = None, *, backend: str = "inductor",

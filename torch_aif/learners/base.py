@@ -160,8 +160,8 @@ class Predictor(nn.Module, abc.ABC):
         """Drop the stored samples the learner trains on (the body changed: they are now wrong).
 
         The model itself (its current predictions) is kept. Returns how many samples were
-        dropped; the default (learners that keep no samples, or keep them as the model itself,
-        such as the GP's support set) drops nothing.
+        dropped or marked for replacement; the default (learners that keep no samples) does
+        nothing. MLP: clears its replay buffer; GP: marks its support set stale (``gp.py``).
         """
         return 0
 

@@ -492,13 +492,16 @@ class GPPredictor(Predictor):
         return var.to(x.dtype).reshape(*lead, self.out_features)
 
     # ------------------------------------------------------------------ support-set edits
+    def _wrong(self, mean, var, yn) -> torch.Tensor:
+        """Standardised error above ``err_threshold`` for some output: ``(d_out, N)`` each -> ``(N,)``."""
+        noise = self._w["noise"]
+        return ((yn - mean).square() > self.err_threshold ** 2 * (var + noise[:, None])).any(0)
+
     def _wants(self, mean, var, yn) -> torch.Tensor:
-        """Insertion test (module doc), ``(d_out, N)`` each -> ``(N,)`` bool."""
+        """Insertion test (module doc): uncertain or wrong, ``(d_out, N)`` each -> ``(N,)`` bool."""
         noise = self._w["noise"]
         floor = torch.maximum(self.var_threshold * noise, self.var_floor.to(noise.dtype))
-        uncertain = var > floor[:, None]
-        wrong = (yn - mean).square() > self.err_threshold ** 2 * (var + noise[:, None])
-        return (uncertain | wrong).any(0)
+        return (var > floor[:, None]).any(0) | self._wrong(mean, var, yn)
 
     def _insert(self, x_raw, y_raw, xn, yn, l, mean, var) -> None:
         """Bordering Cholesky update: ``L' = [[L, 0], [l^T, d]]``, ``d = sqrt(var + sigma^2)``,
@@ -534,20 +537,24 @@ class GPPredictor(Predictor):
         m = int(self.n_support)
         return self.support_t[:m] < self.stale_before
 
-    def _remove(self, drop: torch.Tensor) -> int:
-        """Remove the support points where ``drop (m,)`` is True, then refactorise."""
-        m = int(self.n_support)
-        idx = torch.nonzero(~drop).flatten()
-        n = idx.numel()
-        if n == m:
-            return 0
+    def _compact(self, idx: torch.Tensor) -> int:
+        """Keep only the support points ``idx`` (in order), counting the rest as evicted; no
+        refactorisation. Returns how many were removed."""
+        m, n = int(self.n_support), idx.numel()
         for buf in (self.support_x, self.support_y, self.support_t):
             buf[:n] = buf[:m][idx]
             buf[n:m] = 0
         self.n_support.fill_(n)
         self.n_evicted += m - n
-        self._factorize()
         return m - n
+
+    def _remove(self, drop: torch.Tensor) -> int:
+        """Remove the support points where ``drop (m,)`` is True, then refactorise."""
+        if not bool(drop.any()):
+            return 0
+        removed = self._compact(torch.nonzero(~drop).flatten())
+        self._factorize()
+        return removed
 
     def _drop_conflicts(self, xn_wrong: torch.Tensor) -> int:
         """Remove stale support points whose kernel correlation with any of ``xn_wrong (N, d)``
@@ -558,8 +565,7 @@ class GPPredictor(Predictor):
         m = int(self.n_support)
         w = self._w
         corr = ard_kernel(w["z"][:, :m], xn_wrong[None] / w["ls"][:, None, :], self.kernel)
-        conflict = (corr > self.forget_corr).any(-1).any(0) & stale      # (m,)
-        return self._remove(conflict) if bool(conflict.any()) else 0
+        return self._remove((corr > self.forget_corr).any(-1).any(0) & stale)   # (m,)
 
     def _prune(self, count: int) -> None:
         """Remove ``count`` points (``eviction`` rule), then refactorise.
@@ -604,11 +610,7 @@ class GPPredictor(Predictor):
         n = idx.numel()
         floor = (1.0 / diag[:, idx] - self._w["noise"][:, None]).amin(-1).clamp_min(0.0) \
             if n > 0 else torch.zeros_like(diag[:, 0])
-        for buf in (self.support_x, self.support_y, self.support_t):
-            buf[:n] = buf[:m][idx]
-            buf[n:m] = 0
-        self.n_support.fill_(n)
-        self.n_evicted += m - n
+        self._compact(idx)
         self._factorize(floor=False)
         self.var_floor.copy_(floor.to(self.var_floor.dtype))
 
@@ -696,8 +698,7 @@ class GPPredictor(Predictor):
         for s in range(0, n, 1024):  # chunks bound the (d_out, cap, rows) temporaries
             mean, var, l = self._predict64(xn[s:s + 1024])
             wants.append(self._wants(mean, var, yn[:, s:s + 1024]))
-            wrongs.append(((yn[:, s:s + 1024] - mean).square()
-                           > self.err_threshold ** 2 * (var + self._w["noise"][:, None])).any(0))
+            wrongs.append(self._wrong(mean, var, yn[:, s:s + 1024]))
             if keep_l:
                 l_1 = (mean, var, l)
         cand = torch.nonzero(torch.cat(wants)).flatten().tolist()
