@@ -75,3 +75,48 @@ def test_forgetting_clears_the_replay_buffer_but_keeps_the_model():
     assert torch.equal(h(x), before)          # the model itself is kept
     h.update(x[:5], x[:5, :2])                # and it keeps learning from the new samples
     assert len(h.buffer) == 5
+
+
+def test_online_learning_forgets_when_the_stream_changes():
+    """experiments.learn.OnlineH: a jump of the prequential error calls h.forget_samples() once.
+
+    The "body" is a spring ``qdd = -k q`` (integrated by semi-implicit Euler, so ``q, qd`` stay
+    continuous); the model knows ``k = 25``; at 2 s the spring becomes ``k = 100``.
+    """
+    from types import SimpleNamespace
+
+    from torch_aif.experiments.learn import OnlineH
+
+    class SpringH(torch.nn.Module):
+        """Predicts ``qdd = -25 q`` from ``x = [a, q, qd]``; counts updates and forgets."""
+        def __init__(self):
+            super().__init__()
+            self.forgets, self.updates = 0, 0
+
+        def forward(self, x):
+            return -25.0 * x[..., 2:4]
+
+        def update(self, x, y):
+            self.updates += 1
+            return {}
+
+        def forget_samples(self):
+            self.forgets += 1
+            return 0
+
+    h = SpringH()
+    dt = 1e-3
+    det = ChangeDetector(factor=10, window=5, min_baseline=20, holdoff=40)
+    online = OnlineH(h, dt, 0.01, 0.05, torch.full((2,), -3.0), torch.full((2,), 3.0), change=det)
+    q, qd = torch.tensor([[0.5, -0.3]]), torch.tensor([[0.0, 1.0]])
+    for k in range(4000):                     # 4 s
+        stiff = 25.0 if k * dt < 2.0 else 100.0
+        qd = qd - dt * stiff * q
+        q = q + dt * qd
+        obs = SimpleNamespace(q=q, qd=qd, tau=torch.zeros(1, 2), qdd_true=-stiff * q,
+                              v=torch.zeros(1, 2), visible=torch.ones(1, dtype=torch.bool),
+                              t=(k + 1) * dt)
+        online.step(obs)
+    assert h.updates > 50
+    assert h.forgets == 1 and len(online.changes) == 1
+    assert 2.0 <= online.changes[0] < 2.5
