@@ -54,7 +54,7 @@ def make_agent(variant: str, g_v, h, cfg: AgentConfig):
         "compiled": {},                                            # inductor backend
         "inductor_blas": {"small_gemm_rows": 0},                   # keep every GEMM a BLAS call
         "inductor_cpp": {"options": {"cpp_wrapper": True}},
-        "inductor_stack": {"options": {"aot_inductor.allow_stack_allocation": True}},
+        "inductor_heap": {"options": {"aot_inductor.allow_stack_allocation": False}},
         "dynamo": dyn,                                             # torch.compile, cpp_wrapper on
         "skip_guards": {**dyn, "skip_guards": True},
         "python_wrapper": {**dyn, "options": base},
@@ -95,7 +95,7 @@ def load():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--variants", default="eager,compiled",
-                    help="comma list: eager, compiled, inductor_blas, inductor_cpp, inductor_stack, dynamo, "
+                    help="comma list: eager, compiled, inductor_blas, inductor_cpp, inductor_heap, dynamo, "
                          "skip_guards, python_wrapper, compiled_dynamic, decompose_mm, "
                          "max_autotune, reduce_overhead")
     ap.add_argument("--sweep-variants", default=None,

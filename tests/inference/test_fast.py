@@ -298,3 +298,82 @@ def test_analytic_models_trace_and_match_eager():
         ag.reset(torch.full((2, 2), 0.2, dtype=torch.float64))
         ag.set_goal(q_star=torch.tensor([0.1, -0.1], dtype=torch.float64))
     _one_thread(_steps_match, eager, fast, _observations((2,), torch.float64, 4, seed=9))
+
+
+# ---------------------------------------------------------------------------------------------
+# inductor backend, call path: stack-allocated intermediates, the unwrapped compiled call
+# ---------------------------------------------------------------------------------------------
+def _history(agent, obs_list):
+    """Step through ``obs_list`` keeping what a caller keeps (actions, beliefs, F), plus copies."""
+    kept, copies = [], []
+    for o in obs_list:
+        agent.step(o)
+        items = [*agent.state[:4], agent.free_energy["total"]]   # mu, mu1, mu2, a, F
+        kept.append(items)
+        copies.append([t.clone() for t in items])
+    return kept, copies
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_outputs_are_fresh_tensors_every_step(batch):
+    # Inductor's stack-allocating C++ wrapper, as shipped, returns graph outputs through one
+    # thread-local tensor per output: step t+1 would overwrite the action and belief of step t
+    # (and, fed back as inputs, give wrong numbers). FastAgent's wrapper must return new tensors.
+    eager, fast = _one_thread(_pair64, batch=batch)
+    obs = _observations(batch, torch.float64, 6, seed=11)
+    kept, copies = _one_thread(_history, fast, obs)
+    entry = fast._last_entry
+    assert entry.stack_allocation and entry.raw is not None   # the fast path is the one tested
+    for t, (items, snap) in enumerate(zip(kept, copies)):
+        for x, y in zip(items, snap):
+            assert torch.equal(x, y), f"step {t}: a kept output changed after later steps"
+    ptrs = [x.untyped_storage().data_ptr() for items in kept for x in items[:4]]
+    assert len(set(ptrs)) == len(ptrs)
+    kept_e, _ = _one_thread(_history, eager, obs)
+    for items, items_e in zip(kept, kept_e):
+        for x, y in zip(items, items_e):
+            torch.testing.assert_close(x, y, rtol=1e-10, atol=1e-10)
+
+
+def test_stack_and_heap_builds_agree_and_the_wrapper_registration_is_restored():
+    from torch._inductor.codegen import common
+    common.init_backend_registration()
+    before = common.device_codegens["cpu"].cpp_wrapper_codegen
+    obs = _observations((), torch.float64, 5, seed=12)
+    eager, stack = _one_thread(_pair64, batch=())
+    _, heap = _one_thread(_pair64, batch=(), options={"aot_inductor.allow_stack_allocation": False})
+    _one_thread(_steps_match, eager, stack, obs)
+    for o in obs:
+        _one_thread(heap.step, o)
+    assert stack._last_entry.stack_allocation and not heap._last_entry.stack_allocation
+    torch.testing.assert_close(heap.state.mu, stack.state.mu, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(heap.action, stack.action, rtol=1e-12, atol=1e-12)
+    assert common.device_codegens["cpu"].cpp_wrapper_codegen is before
+
+
+def test_aliased_inputs_on_the_first_call_are_not_compiled_as_aliases():
+    # the first (compiling) observation passes one tensor as q and qd, and as v and vd; later
+    # ones pass distinct tensors: the graph must not have been specialised on the aliasing
+    eager, fast = _one_thread(_pair64, batch=(3,))
+    obs = _observations((3,), torch.float64, 4, seed=13)
+    first = dict(obs[0])
+    first["qd"], first["vd"] = first["q"], first["v"]
+    _one_thread(_steps_match, eager, fast, [first, *obs[1:]])
+
+
+def test_graph_with_lifted_constants_keeps_the_wrapped_call():
+    # analytic h holds its inertial parameters as buffers and g_v's kinematic-chain constants
+    # are baked into the graph; the unwrapped call is taken only when AOT autograd passes the
+    # agent's inputs through unchanged
+    from torch_aif.learners import analytic_g_v, analytic_h
+    from torch_aif.robot import DEFAULT_URDF, Arm, default_camera
+    arm = Arm.from_urdf(DEFAULT_URDF, dtype=torch.float64)
+    g_v, h = analytic_g_v(arm, default_camera(arm)), analytic_h(arm)
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=AgentConfig())
+    fast = FastAgent(g_v=g_v, h=h, config=AgentConfig())
+    for ag in (eager, fast):
+        ag.reset(torch.full((2,), 0.2, dtype=torch.float64))
+    _one_thread(_steps_match, eager, fast, _observations((), torch.float64, 3, seed=14))
+    entry = fast._last_entry
+    n_lifted = len(list(entry.graph.buffers())) + len(list(entry.graph.parameters()))
+    assert (entry.raw is None) == (n_lifted > 0)

@@ -20,6 +20,7 @@ from typing import List, NamedTuple, Optional, Sequence
 import torch
 from torch import nn
 
+from .epoch import CountsChanges
 from .free_energy import Belief, Precisions, SensorSample, as_sensor_sample
 from .goals import GOAL_FORMS, ImageGoal, JointGoal, _Goal
 from .updates import belief_update, direct_action_step, saturate, sensory_action_gradient
@@ -32,7 +33,7 @@ class DivergenceError(RuntimeError):
 
 
 @dataclass
-class AgentConfig:
+class AgentConfig(CountsChanges):
     """Configuration of :class:`ActiveInferenceAgent` (plain dataclass: embeds in OmegaConf).
 
     Precisions ``p_*`` (inverse variances of paper Eq. 11; ``0`` turns a term off):

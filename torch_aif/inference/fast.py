@@ -55,6 +55,7 @@ CONVENTIONS
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import types
 from collections.abc import Mapping
@@ -65,6 +66,7 @@ from torch import nn
 from torch.fx.experimental.proxy_tensor import make_fx
 
 from .agent import ActiveInferenceAgent, AgentConfig, AgentState, agent_step
+from .epoch import SETTINGS_EPOCH
 from .free_energy import Precisions, as_sensor_sample
 
 Tensor = torch.Tensor
@@ -149,8 +151,14 @@ BACKENDS = ("inductor", "dynamo")
 #: Inductor options of the inductor backend (overridable per agent with ``options``). Shapes and
 #: strides of every graph input are part of the agent's key, so Inductor's per-call size/stride
 #: asserts are redundant and switched off. ``cpp_wrapper``: the graph's driver code (buffer
-#: allocation, the kernel call) in C++ instead of Python.
-TRACED_INDUCTOR_OPTIONS = {"size_asserts": False, "cpp_wrapper": True}
+#: allocation, the kernel call) in C++ instead of Python. ``aot_inductor.allow_stack_allocation``
+#: (CPU; Inductor applies it only while a graph's intermediates total <= 100 KB, i.e. at small
+#: batch): the fused kernel's ~45 intermediate buffers live on the C stack instead of ~45 heap
+#: allocations per call (batch 1: raw graph call ~32 -> ~15 us, docs/perf_notes.md).
+TRACED_INDUCTOR_OPTIONS = {"size_asserts": False, "cpp_wrapper": True,
+                           "aot_inductor.allow_stack_allocation": True}
+
+_STACK_OPTION = "aot_inductor.allow_stack_allocation"
 
 _aten = torch.ops.aten
 _STRUCTURE_EPOCH = [0]      # bumped whenever any nn.Module registers a parameter/buffer/submodule
@@ -193,6 +201,67 @@ def small_gemm_decompositions(max_rows: int = SMALL_GEMM_ROWS) -> dict:
     return {_aten.mm.default: mm, _aten.bmm.default: mm, _aten.addmm.default: addmm}
 
 
+def _stack_wrapper_class():
+    """Inductor's CPU C++ wrapper that stack-allocates intermediates, but never graph outputs.
+
+    ``CppWrapperCpuArrayRef`` (torch 2.13) also puts graph *outputs* on the stack and returns
+    them through a ``thread_local`` cached tensor: every call then returns tensors that share
+    storage with the previous call's outputs. The agent feeds each step's output belief back as
+    the next step's input, so that aliasing gives wrong numbers (float64 batch (3,): actions off
+    by up to 4 N m in tests/inference/test_fast.py) and would also overwrite any belief a caller
+    kept. This subclass heap-allocates every buffer that is (or underlies) a graph output.
+    """
+    if "cls" in _STACK_WRAPPER:
+        return _STACK_WRAPPER["cls"]
+    from torch._inductor.codegen.cpp_wrapper_cpu_array_ref import CppWrapperCpuArrayRef
+    from torch._inductor.virtualized import V
+
+    class StackIntermediatesCppWrapper(CppWrapperCpuArrayRef):
+        def can_stack_allocate_buffer(self, buffer):
+            return (buffer.get_name() not in V.graph.get_output_names()
+                    and super().can_stack_allocate_buffer(buffer))
+
+        @staticmethod
+        def create(is_subgraph, subgraph_name, parent_wrapper, partition_signatures=None):
+            return StackIntermediatesCppWrapper()
+
+    _STACK_WRAPPER["cls"] = StackIntermediatesCppWrapper
+    return StackIntermediatesCppWrapper
+
+
+_STACK_WRAPPER: dict = {}
+
+
+@contextlib.contextmanager
+def _cpu_cpp_wrapper_matching(options: dict):
+    """Make Inductor's CPU C++ wrapper class follow ``options`` for one compile (torch 2.13).
+
+    Two work-arounds, both confined to this compile. (1) Inductor picks the CPU C++ wrapper
+    class once per process, from the configuration at its first compile of any graph; a later
+    ``aot_inductor.allow_stack_allocation`` option is then silently ignored (heap buffers), and
+    FX-graph-cache entries written under the option hold that code. (2) With the option, the
+    stock class stack-allocates graph outputs too and returns aliased tensors
+    (:func:`_stack_wrapper_class`). So this registers :func:`_stack_wrapper_class` when the
+    option is on, the plain ``CppWrapperCpu`` when it is off, and restores the process's
+    registration afterwards.
+    """
+    from torch._inductor.codegen import common
+    from torch._inductor.codegen.cpp_wrapper_cpu import CppWrapperCpu
+    common.init_backend_registration()
+    old = common.device_codegens.get("cpu")
+    want = _stack_wrapper_class() if options.get(_STACK_OPTION) else CppWrapperCpu
+    if old is None or old.cpp_wrapper_codegen is want:
+        yield
+        return
+    patched = copy.copy(old)
+    patched.cpp_wrapper_codegen = want
+    common.device_codegens["cpu"] = patched
+    try:
+        yield
+    finally:
+        common.device_codegens["cpu"] = old
+
+
 _PRIMITIVES = (int, float, bool, str)
 
 
@@ -226,6 +295,21 @@ def _frozen(x):
     if isinstance(x, (list, tuple)):
         return tuple(_frozen(v) for v in x)
     return x
+
+
+def _fresh_outputs(call, example: list) -> bool:
+    """True if two calls return tensors that share memory neither with the inputs nor each other.
+
+    The agent feeds each step's outputs back as the next step's inputs and callers keep them (a
+    belief history), so every output must be a new tensor. The first call's outputs stay alive
+    while the second runs, so the allocator cannot hand their memory out again.
+    """
+    first = call(example)
+    second = call(example)     # (``first`` is still alive here)
+    inputs = {t.untyped_storage().data_ptr() for t in example}
+    a = {t.untyped_storage().data_ptr() for t in first}
+    b = {t.untyped_storage().data_ptr() for t in second}
+    return not (a & inputs or b & inputs or a & b)
 
 
 class TracedStep:
@@ -275,13 +359,17 @@ class TracedStep:
             # F and its terms as one (..., 1 + n_terms) output: fewer tensors cross the call
             return (*new, torch.stack([F, *terms.values()], dim=-1))
 
+        # traced and compiled on copies: inputs that happen to be one tensor (or views of one)
+        # in this first call must not become one graph input (the fake-tensor memo of make_fx
+        # and AOT autograd's deduplication would both fold them for good)
+        example = [t.clone() for t in inputs]
         decomp = (small_gemm_decompositions(small_gemm_rows)
                   if inputs[sum(sizes)].device.type == "cpu" and small_gemm_rows > 0 else {})
         try:
             # tensors a model holds outside its parameters/buffers (e.g. the constants of a
             # pytorch-kinematics chain) are baked into the graph as constants
             gm = make_fx(flat, tracing_mode="fake", decomposition_table=decomp,
-                         _allow_non_fake_inputs=True)(*inputs)
+                         _allow_non_fake_inputs=True)(*example)
         except Exception as e:  # noqa: BLE001 -- re-raised with the cause and the way out
             msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
             raise RuntimeError(
@@ -290,10 +378,86 @@ class TracedStep:
                 f"tensor values (e.g. int(buffer)); use FastAgent(..., backend='dynamo') for "
                 f"such models.") from e
         self.graph = gm
-        self.fn = torch._inductor.compile(gm, list(inputs), options=dict(options or {}))
+        options = dict(options or {})
+        if options.get(_STACK_OPTION):
+            # a reused buffer keeps its (stack) storage, so an output could reuse a stack
+            # intermediate; with stack allocation there is nothing to save by reuse anyway
+            options["allow_buffer_reuse"] = options["inplace_buffers"] = False
+        self.fn, self.raw = self._compile(gm, example, options)
+        self.stack_allocation = bool(options.get(_STACK_OPTION))
+        if not _fresh_outputs(self._call, example):
+            if not self.stack_allocation:
+                raise RuntimeError("FastAgent: the compiled step returns tensors that share memory "
+                                   "with its inputs or its previous outputs")
+            # safety net: Inductor's stack-allocating wrapper aliased an output; heap buffers
+            self.fn, self.raw = self._compile(gm, example, {**options, _STACK_OPTION: False})
+            self.stack_allocation = False
+            if not _fresh_outputs(self._call, example):
+                raise RuntimeError("FastAgent: the compiled step returns tensors that share "
+                                   "memory with its inputs or its previous outputs")
+
+    @staticmethod
+    def _compile(gm, example: list, options: dict):
+        """``(wrapped, raw)``: Inductor's compile of ``gm`` and its unwrapped callable (or ``None``)."""
+        from torch._inductor.compile_fx import compile_fx, compile_fx_inner
+        compiled = []
+
+        def inner_compile(graph, example_inputs, **kwargs):
+            out = compile_fx_inner(graph, example_inputs, **kwargs)
+            compiled.append(out)
+            return out
+
+        # AOT autograd's own cache would skip inner_compile (Inductor's FX graph cache still
+        # serves the compiled code)
+        with torch.no_grad(), _cpu_cpp_wrapper_matching(options), \
+                torch._functorch.config.patch(enable_autograd_cache=False):
+            fn = compile_fx(gm, example, inner_compile=inner_compile, config_patches=options)
+        return fn, TracedStep._raw_callable(fn, compiled, example)
+
+    @staticmethod
+    def _raw_callable(fn, compiled: list, example: list):
+        """Inductor's own compiled function of the graph, or ``None`` (then ``fn`` is used).
+
+        ``fn`` wraps it in AOT autograd's runtime wrappers (grad mode, lifted graph constants,
+        input mutation and output aliasing epilogues: ~4-6 us per call at batch 1). They can be
+        skipped only when they pass our inputs through untouched and return the compiled
+        function's outputs as they are; that is checked by watching one wrapped call on the
+        example (a graph with lifted constants, for instance, gets extra leading arguments and
+        keeps the wrapped call).
+        """
+        if len(compiled) != 1 or not callable(getattr(compiled[0], "current_callable", None)):
+            return None
+        graph, raw = compiled[0], compiled[0].current_callable
+        seen = []
+
+        def watch(args):
+            seen.append(list(args))     # copied: the boxed callee clears its argument list
+            out = raw(args)
+            seen.append(out)
+            return out
+
+        graph.current_callable = watch
+        try:
+            with torch.no_grad():
+                ref = fn(*example)
+        finally:
+            graph.current_callable = raw
+        if len(seen) != 2:
+            return None
+        args, out = seen
+        passes_inputs = len(args) == len(example) and all(a is e for a, e in zip(args, example))
+        passes_outputs = (isinstance(out, (list, tuple)) and len(out) == len(ref)
+                          and all(o is r for o, r in zip(out, ref)))
+        return raw if passes_inputs and passes_outputs else None
+
+    def _call(self, inputs) -> list:
+        if self.raw is not None:
+            return self.raw(list(inputs))
+        with torch.no_grad():
+            return self.fn(*inputs)
 
     def __call__(self, inputs: tuple):
-        out = self.fn(*inputs)
+        out = self.raw(list(inputs)) if self.raw is not None else self._call(inputs)
         return AgentState(*out[:5]), out[5]
 
 
@@ -322,7 +486,7 @@ class FastAgent(ActiveInferenceAgent):
 
     _PLAIN_ATTRS = ActiveInferenceAgent._PLAIN_ATTRS | {
         "_validated", "_last_key", "_last_entry", "_guarded_key", "_structures", "_last_out",
-        "_last_state_layout", "_last_energies"}
+        "_last_state_layout", "_last_energies", "_config_cache", "_convert"}
 
     def __init__(self, g_v: nn.Module, h: nn.Module, config: Optional[AgentConfig] = None,
                  precisions: Optional[Precisions] = None, *, backend: str = "inductor",
@@ -351,14 +515,30 @@ class FastAgent(ActiveInferenceAgent):
         self._last_key = self._last_entry = None   # key and graph of the last traced step
         self._last_out = self._last_state_layout = None   # last output state and its layout
         self._last_energies = None                 # (E (..., 1 + n_terms), term names)
+        self._config_cache = None    # (what the config key was built from, the key)
+        self._convert = ()           # per present field: needs .to(mu) (set on validation)
 
     # ------------------------------------------------------------------ keys
     def _config_key(self) -> tuple:
-        """The non-model, non-layout part of the static key (see the module docstring)."""
+        """The non-model, non-layout part of the static key (see the module docstring).
+
+        Rebuilt only when a config or goal attribute was assigned anywhere
+        (:data:`~torch_aif.inference.epoch.SETTINGS_EPOCH`), or the config, goals, torque limit,
+        enabled precisions or thread count of this agent were replaced or changed.
+        """
+        enabled = tuple(self._modules["precisions"].enabled.values())
+        threads = torch.get_num_threads()
+        c = self._config_cache
+        if (c is not None and c[0] == SETTINGS_EPOCH[0] and c[1] is self.config
+                and c[2] is self.goals and c[3] is self._limit and c[4] == enabled
+                and c[5] == threads):
+            return c[6]
         goals = tuple((type(g), tuple(v for v in vars(g).values() if not isinstance(v, Tensor)),
                        _layout(g.target)) for g in self.goals)
-        return (torch.get_num_threads(), tuple(vars(self.config).values()), goals,
-                tuple(self.precisions.enabled.values()), _layout(self._limit))
+        key = (threads, tuple(vars(self.config).values()), goals, enabled, _layout(self._limit))
+        self._config_cache = (SETTINGS_EPOCH[0], self.config, self.goals, self._limit, enabled,
+                              threads, key)
+        return key
 
     def _model_structures(self):
         """Structures of ``g_v``, ``h``, precisions; re-read only after a module registration."""
@@ -385,6 +565,7 @@ class FastAgent(ActiveInferenceAgent):
         self._structures = None
         self._last_key = self._last_entry = None
         self._last_out = self._last_state_layout = None
+        self._config_cache = None
 
     # ------------------------------------------------------------------ step
     def reset(self, *args, **kwargs) -> None:
@@ -411,21 +592,25 @@ class FastAgent(ActiveInferenceAgent):
             fields = [getattr(observation, k, None) for k in _FIELDS]
         if fields[4] is not None and not torch.is_tensor(fields[4]):
             fields[4] = torch.as_tensor(fields[4], device=mu.device)
-        layout = (tuple(map(_layout, fields)), _layout(applied_action), mu.shape, mu.dtype)
+        layout = (tuple(map(_layout, fields)), _layout(applied_action), mu.shape, mu.dtype,
+                  mu.device)
         if layout != self._validated:
             # the library's own checks, eagerly (raise ValueError/TypeError naming the field)
             as_sensor_sample(observation, mu.shape[-1], mu.shape[:-1], mu, check=True)
             if applied_action is not None:
                 self._check_applied_action(applied_action, mu)
             self._validated = layout
+            # which present fields need a cast to the belief's dtype/device (visible stays bool)
+            self._convert = tuple(k != "visible" and (x.dtype != mu.dtype or x.device != mu.device)
+                                  for k, x in zip(_FIELDS, fields) if x is not None)
         if applied_action is not None:
             applied_action = applied_action.to(mu)
+        if self.backend == "inductor":
+            new, E, names = self._step_traced(state, fields, applied_action, layout)
+            out = self._commit(new, None, {})
+            self._last_energies = (E, names)
+            return out
         with torch.no_grad():
-            if self.backend == "inductor":
-                new, E, names = self._step_traced(state, fields, applied_action, layout)
-                out = self._commit(new, None, {})
-                self._last_energies = (E, names)
-                return out
             new, F, terms = self._step_dynamo(state, fields, applied_action, layout)
         self._last_energies = None
         return self._commit(new, F, terms)
@@ -434,9 +619,10 @@ class FastAgent(ActiveInferenceAgent):
         """One step through the traced graph of this static key (traced and compiled on a miss)."""
         _, structures, model_tensors, model_sigs = self._model_structures()
         mu = state.mu
-        inputs = (*model_tensors, *state,
-                  *[x if k == "visible" else x.to(mu) for k, x in zip(_FIELDS, fields)
-                    if x is not None],
+        obs = [x for x in fields if x is not None]
+        if any(self._convert):
+            obs = [x.to(mu) if c else x for x, c in zip(obs, self._convert)]
+        inputs = (*model_tensors, *state, *obs,
                   *(() if applied is None else (applied,)),
                   *[g.target for g in self.goals],
                   *(() if self._limit is None else (self._limit,)))

@@ -29,6 +29,7 @@ from typing import Optional
 
 import torch
 
+from .epoch import CountsChanges
 from .free_energy import Belief, model_jacobian
 from .linalg import spd_solve
 
@@ -51,7 +52,7 @@ def damped_pseudo_inverse_direction(J: Tensor, err: Tensor, damping: float) -> T
     return (J.transpose(-1, -2) @ w.unsqueeze(-1)).squeeze(-1)
 
 
-class _Goal:
+class _Goal(CountsChanges):
     """Base of goal terms: ``energy(belief, g_v, jvp_mode) -> (...)``."""
 
     space = "none"
