@@ -218,6 +218,8 @@ def test_noncontiguous_observation_and_large_batch_blas_path():
     assert not o["q"].is_contiguous()
     _one_thread(_steps_match, eager, fast, [o])
     assert len(fast._graphs) == 2
+    # large batch: heap buffers (with Inductor's reuse), not the stack
+    assert not any(e.stack_allocation for e in fast._graphs.values())
 
 
 def test_learner_predictor_traces_and_keeps_matching_while_learning():

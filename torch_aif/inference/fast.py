@@ -22,6 +22,12 @@ Two backends, same step:
   broadcast-multiply-sum loops while tracing, so Inductor fuses the *whole* step into a single
   C++ kernel instead of ~30 BLAS calls. The call then runs without Dynamo: no guards, no
   graph-break machinery; the agent itself keys the compiled graphs (see "What is a static key").
+  At small batch on CPU the kernel's intermediate buffers live on the C stack (Inductor's
+  ``aot_inductor.allow_stack_allocation``, through a wrapper class of ours that keeps graph
+  *outputs* on the heap, :func:`_stack_wrapper_class`), and the compiled function is called
+  without AOT autograd's runtime wrappers when those provably pass inputs and outputs through
+  (:meth:`TracedStep._raw_callable`). Every new graph is checked to return fresh tensors, i.e.
+  none sharing memory with its inputs or with the previous call's outputs.
 * ``backend="dynamo"``: ``torch.compile(fast_step, fullgraph=True)``, Dynamo's guards check every
   call (safe against any change, ~4-6x slower at batch 1 here). ``skip_guards=True`` skips the
   guard evaluation under the agent's own key (opt-in, see :class:`FastAgent`).
@@ -637,12 +643,26 @@ class FastAgent(ActiveInferenceAgent):
                 present = tuple(k for k, x in zip(_FIELDS, fields) if x is not None)
                 entry = TracedStep(self, structures, present, applied is not None,
                                    self._limit is not None, inputs, self.small_gemm_rows,
-                                   {**TRACED_INDUCTOR_OPTIONS, **(self._options or {})})
+                                   self._inductor_options(mu))
                 self._graphs[frozen] = entry
             self._last_key, self._last_entry = key, entry
         new, E = entry(inputs)
         self._last_out, self._last_state_layout = new, state_layout
         return new, E, entry.term_names
+
+    def _inductor_options(self, mu: Tensor) -> dict:
+        """Inductor options for a new graph: :data:`TRACED_INDUCTOR_OPTIONS`, then the agent's.
+
+        Stack allocation is asked for only on CPU and at small batch (at most
+        ``small_gemm_rows`` arms, where the whole step is one fused kernel with ~1 KB buffers);
+        at large batch the buffers are large, Inductor would not put them on the stack anyway,
+        and the heap path keeps Inductor's buffer reuse. An explicit option of the agent wins.
+        """
+        opts = dict(TRACED_INDUCTOR_OPTIONS)
+        if mu.device.type != "cpu" or mu[..., 0].numel() > max(self.small_gemm_rows, 1):
+            opts[_STACK_OPTION] = False
+        opts.update(self._options or {})
+        return opts
 
     def _step_dynamo(self, state, fields, applied, layout):
         q, qd, v, vd, visible = fields
