@@ -249,13 +249,17 @@ def _cpu_cpp_wrapper_matching(options: dict):
     stock class stack-allocates graph outputs too and returns aliased tensors
     (:func:`_stack_wrapper_class`). So this registers :func:`_stack_wrapper_class` when the
     option is on, the plain ``CppWrapperCpu`` when it is off, and restores the process's
-    registration afterwards.
+    registration afterwards. Where Inductor's internals differ (another torch version) the
+    compile runs as it is; :func:`_fresh_outputs` still guards against aliased outputs.
     """
-    from torch._inductor.codegen import common
-    from torch._inductor.codegen.cpp_wrapper_cpu import CppWrapperCpu
-    common.init_backend_registration()
-    old = common.device_codegens.get("cpu")
-    want = _stack_wrapper_class() if options.get(_STACK_OPTION) else CppWrapperCpu
+    try:
+        from torch._inductor.codegen import common
+        from torch._inductor.codegen.cpp_wrapper_cpu import CppWrapperCpu
+        common.init_backend_registration()
+        old = common.device_codegens.get("cpu")
+        want = _stack_wrapper_class() if options.get(_STACK_OPTION) else CppWrapperCpu
+    except Exception:  # noqa: BLE001 -- another torch: compile as it is (_fresh_outputs guards)
+        old = want = None
     if old is None or old.cpp_wrapper_codegen is want:
         yield
         return
