@@ -10,8 +10,10 @@ are any differentiable modules and observations are duck-typed tensors.
 * :mod:`.updates` -- belief update (Eq. 16), sensory action path (Eq. 21), direct Gauss-Newton
   action path, saturation with anti-windup.
 * :mod:`.agent` -- ``agent_step`` (pure step) and ``ActiveInferenceAgent`` / ``AgentConfig``.
-* :mod:`.fast` -- ``FastAgent`` / ``compile_agent``: the same step under ``torch.compile``
-  (imported lazily: it pulls in the compiler stack).
+* :mod:`.fast` -- ``FastAgent`` / ``compile_agent``: the same step compiled (traced to ATen and
+  compiled by Inductor, or ``torch.compile``; imported lazily: it pulls in the compiler stack).
+* :mod:`.epoch` -- the counter of config/goal assignments that ``FastAgent`` keys on.
+* :mod:`.linalg` -- ``spd_solve``: small SPD solves without LAPACK (unrolled Cholesky).
 """
 from .agent import ActiveInferenceAgent, AgentConfig, AgentState, DivergenceError, agent_step
 from .free_energy import (MODALITIES, Belief, Precisions, SensorSample, as_sensor_sample,
