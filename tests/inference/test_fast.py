@@ -379,3 +379,24 @@ def test_graph_with_lifted_constants_keeps_the_wrapped_call():
     entry = fast._last_entry
     n_lifted = len(list(entry.graph.buffers())) + len(list(entry.graph.parameters()))
     assert (entry.raw is None) == (n_lifted > 0)
+
+
+def test_precision_switch_and_thread_count_reach_the_graph():
+    # the config part of the key is cached between steps (torch_aif.inference.epoch); a term
+    # switched off in place and a new torch thread count must still give a new graph
+    eager, fast = _one_thread(_pair64, batch=())
+    obs = _observations((), torch.float64, 4, seed=15)
+    _one_thread(_steps_match, eager, fast, obs[:1])
+    eager.precisions.enabled["vd"] = False      # the two agents have their own Precisions
+    fast.precisions.enabled["vd"] = False
+    _one_thread(_steps_match, eager, fast, obs[1:2])
+    assert len(fast._graphs) == 2
+    old = torch.get_num_threads()
+    torch.set_num_threads(2 if old == 1 else 1)
+    try:
+        _steps_match(eager, fast, obs[2:3])
+    finally:
+        torch.set_num_threads(old)
+    assert len(fast._graphs) == 3
+    _one_thread(_steps_match, eager, fast, obs[3:])
+    assert len(fast._graphs) == 3                # back to one thread: the first graphs again

@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import threading
 import types
 from collections.abc import Mapping
 from typing import Optional
@@ -236,6 +237,8 @@ def _stack_wrapper_class():
 
 
 _STACK_WRAPPER: dict = {}
+#: our compiles patch a process-wide Inductor registration: one at a time
+_COMPILE_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
@@ -419,7 +422,7 @@ class TracedStep:
 
         # AOT autograd's own cache would skip inner_compile (Inductor's FX graph cache still
         # serves the compiled code)
-        with torch.no_grad(), _cpu_cpp_wrapper_matching(options), \
+        with _COMPILE_LOCK, torch.no_grad(), _cpu_cpp_wrapper_matching(options), \
                 torch._functorch.config.patch(enable_autograd_cache=False):
             fn = compile_fx(gm, example, inner_compile=inner_compile, config_patches=options)
         return fn, TracedStep._raw_callable(fn, compiled, example)
