@@ -44,6 +44,8 @@ BAD = [
     ("reach", ["learn_online=true", "h=lwpr", "online.readout_window=2"], "online.readout_window", "h.kind=mlp"),
     ("adapt", ["online.readout_ridge=0"], "online.readout_ridge", "> 0"),
     ("learn", ["dtype=float16"], "dtype", "one of"),
+    ("reach", ["agent_backend=jit"], "agent_backend", "one of"),
+    ("reach", ["predictor=gp", "agent_backend=inductor"], "agent_backend", "g_v.kind=gp"),
     ("learn", ["learn.oscillator.options.b=1"], "learn.oscillator.options.b", "+"),
     ("learn", ["+learn.oscillator.options.zeta=1"], "learn.oscillator.options.zeta", "unknown option"),
 ]

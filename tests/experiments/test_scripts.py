@@ -87,6 +87,32 @@ def test_reach_with_learned_models_learning_online(tmp_path, learned):
     assert int(ck["h"]["n_seen"]) > int(learned_h["n_seen"])        # h kept learning while reaching
 
 
+@pytest.mark.parametrize("online", [False, True])
+def test_reach_with_the_compiled_agent_equals_eager(tmp_path, learned, online):
+    # agent_backend=inductor runs FastAgent. With the true models and no learning the
+    # trajectories equal the eager agent's to rounding. With the tiny learned models of this
+    # test the closed loop is chaotic (the belief swings by ~1 rad between log points), so the
+    # step's 1e-16 rounding differences grow (1e-10 by the 7th log point; with online learning,
+    # whose Adam updates amplify them further, 1e-3 by the 11th): there only the first log points
+    # are compared, and the agent-level tests (tests/inference/test_fast.py) cover in-place learning
+    models = (*MLP, f"pretrained={learned[0]}") if online else ("predictor=analytic",)
+    args = (*models, "duration=0.06", f"learn_online={str(online).lower()}", "goal.n_random=2",
+            "online.sample_period=0.004", "online.update_period=0.02")
+    d_e, m_e = _run("reach", tmp_path, *args, name="eager")
+    d_f, m_f = _run("reach", tmp_path, *args, "agent_backend=inductor", name="fast")
+    t_e, t_f = _traj(d_e), _traj(d_f)
+    upto = None if not online else 5
+    for k in ("mu", "mu1", "mu2", "a", "q"):
+        assert t_f[k].shape == t_e[k].shape
+        np.testing.assert_allclose(t_f[k][:upto], t_e[k][:upto], rtol=1e-9, atol=1e-9, err_msg=k)
+    assert m_f["n_goals"] == m_e["n_goals"] == 3
+    if online:
+        ck_e = torch.load(d_e / "checkpoint.pt", weights_only=True)["h"]
+        ck_f = torch.load(d_f / "checkpoint.pt", weights_only=True)["h"]
+        assert int(ck_f["n_seen"]) == int(ck_e["n_seen"]) > int(
+            torch.load(learned[0] / "checkpoint.pt", weights_only=True)["h"]["n_seen"])
+
+
 def test_reach_goal_of_wrong_size_exits_2(tmp_path, capsys):
     from torch_aif.experiments.reach import run_reach
     assert cli.main("reach", run_reach, [f"out_dir={tmp_path}", *TINY, "goal.q=[0.1,0.2,0.3]"]) == 2

@@ -56,7 +56,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
     enable_readout(h, cfg.online)
     sim = build_sim(cfg.sim, arm, camera, (1,), cfg.seed)
     obs = sim.reset()
-    agent = build_agent(cfg.agent, g_v, h, arm, act=True)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend)
     agent.reset(obs.q.clone())
     n_goals = max(1, math.ceil(cfg.duration / cfg.goal_period))
     goals = random_joint_goals(arm, n_goals, cfg.goal_margin, torch.Generator().manual_seed(cfg.seed + 99))

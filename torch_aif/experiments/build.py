@@ -116,9 +116,15 @@ def agent_config(cfg_agent, arm, act: bool | None = None):
         raise ConfigError(_msg(e)) from None
 
 
-def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None):
+def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None, backend: str = "eager"):
+    """``ActiveInferenceAgent`` (``backend="eager"``) or ``FastAgent(backend=...)``: same numbers
+    (to rounding), the compiled step costs seconds once per static key (batch, dtype, config)."""
     from torch_aif.inference import ActiveInferenceAgent
-    return ActiveInferenceAgent(g_v=g_v, h=h, config=agent_config(cfg_agent, arm, act))
+    config = agent_config(cfg_agent, arm, act)
+    if backend == "eager":
+        return ActiveInferenceAgent(g_v=g_v, h=h, config=config)
+    from torch_aif.inference.fast import FastAgent
+    return FastAgent(g_v=g_v, h=h, config=config, backend=backend)
 
 
 def agent_state(agent) -> dict:

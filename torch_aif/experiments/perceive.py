@@ -50,7 +50,7 @@ def run_perceive(cfg, run_dir=None) -> dict:
     n, B, dt = arm.n_dof, cfg.batch, cfg.sim.dt
     sim = build_sim(cfg.sim, arm, camera, (B,), cfg.seed)
     osc = build_oscillator(cfg.oscillator, n, (B,), dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
-    agent = build_agent(cfg.agent, g_v, h, arm, act=False)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=False, backend=cfg.agent_backend)
     obs = sim.reset()
     agent.reset(obs.q + cfg.mu0_offset)
 

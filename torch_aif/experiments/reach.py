@@ -94,7 +94,7 @@ def run_reach(cfg, run_dir=None) -> dict:
         obs = sim.reset(q0=q0)
     except ValueError as e:
         raise ConfigError(f"q0: {str(e).splitlines()[0]}") from None
-    agent = build_agent(cfg.agent, g_v, h, arm, act=True)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend)
     agent.reset(obs.q.clone())
     if kind == "joint":
         agent.set_goal(q_star=q_star)

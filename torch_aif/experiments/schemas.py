@@ -238,6 +238,10 @@ from torch_aif.inference import AgentConfig  # noqa: E402
 
 
 # ---------------------------------------------------------------------------- experiments
+#: how the agent step runs: the readable ActiveInferenceAgent, or FastAgent with that backend
+AGENT_BACKENDS = ("eager", "inductor", "dynamo")
+
+
 @dataclass
 class RunConfig:
     """What every run has: where it writes, its seed, numerics and the models it is built from."""
@@ -247,6 +251,7 @@ class RunConfig:
     dtype: str = "float64"
     device: str = "cpu"
     threads: int = 0                         # torch.set_num_threads in the script; 0 = torch default
+    agent_backend: str = "eager"             # eager | inductor | dynamo: FastAgent (same numbers) for the agent step
     resume: bool = True                      # continue from <run dir>/checkpoint.pt when present
     checkpoint_period: float = 10.0          # s simulated between checkpoints
     log_period: float = 0.01                 # s simulated between tensorboard scalar points
@@ -263,6 +268,14 @@ class RunConfig:
             raise ConfigError(f"{prefix}name: must be a non-empty directory name, got {self.name!r}")
         one_of(prefix, "dtype", self.dtype, DTYPES)
         ge(prefix, "threads", self.threads, 0)
+        one_of(prefix, "agent_backend", self.agent_backend, AGENT_BACKENDS)
+        if self.agent_backend == "inductor":
+            for which in ("g_v", "h"):
+                kind = getattr(self, which).kind
+                if kind in ("gp", "lwpr"):
+                    raise ConfigError(
+                        f"{prefix}agent_backend: 'inductor' cannot trace {which}.kind={kind} "
+                        f"(it branches on tensor values); use agent_backend=dynamo or eager")
         gt0(prefix, "checkpoint_period", self.checkpoint_period)
         gt0(prefix, "log_period", self.log_period)
         if not (self.device == "cpu" or self.device.startswith("cuda")):
