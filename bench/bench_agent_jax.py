@@ -121,32 +121,9 @@ def mlp(layers, x):
 
 
 def spd_solve(A, b):
-    """``linalg.spd_solve`` for small static ``n``: unrolled Cholesky, forward + back substitution."""
-    n = A.shape[-1]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        s = A[..., j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k]
-        L[j][j] = jnp.sqrt(s)
-        for i in range(j + 1, n):
-            s = A[..., i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k]
-            L[i][j] = s / L[j][j]
-    y = [None] * n
-    for i in range(n):
-        s = b[..., i]
-        for k in range(i):
-            s = s - L[i][k] * y[k]
-        y[i] = s / L[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        s = y[i]
-        for k in range(i + 1, n):
-            s = s - L[k][i] * x[k]
-        x[i] = s / L[i][i]
-    return jnp.stack(x, axis=-1)
+    """``linalg.spd_solve`` for small static ``n``: the library's own unrolled Cholesky on JAX arrays."""
+    from torch_aif.inference.linalg import unrolled_spd_solve
+    return unrolled_spd_solve(A, b, jnp.sqrt, lambda xs: jnp.stack(xs, axis=-1))
 
 
 def make_jax_step(cfg: AgentConfig, prec: dict):

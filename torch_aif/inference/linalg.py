@@ -46,12 +46,21 @@ def spd_solve(A: Tensor, b: Tensor) -> Tensor:
         bad = (info != 0)[..., None, None]
         L = torch.where(bad, torch.full_like(L, float("nan")), L)
         return torch.cholesky_solve(b.unsqueeze(-1), L).squeeze(-1)
+    return unrolled_spd_solve(A, b, torch.sqrt, lambda xs: torch.stack(xs, dim=-1))
+
+
+
+def unrolled_spd_solve(A, b, sqrt, stack):
+    """The unrolled Cholesky solve of :func:`spd_solve` for any array type with ``[..., i, j]``
+    indexing and arithmetic: ``sqrt(t)`` and ``stack(list) -> (..., n)`` are that library's
+    (``bench/bench_agent_jax.py`` runs the same code on JAX arrays). No size checks."""
+    n = A.shape[-1]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
         s = A[..., j, j]
         for k in range(j):
             s = s - L[j][k] * L[j][k]
-        L[j][j] = torch.sqrt(s)
+        L[j][j] = sqrt(s)
         for i in range(j + 1, n):
             s = A[..., i, j]
             for k in range(j):
@@ -69,4 +78,4 @@ def spd_solve(A: Tensor, b: Tensor) -> Tensor:
         for k in range(i + 1, n):
             s = s - L[k][i] * x[k]
         x[i] = s / L[i][i]
-    return torch.stack(x, dim=-1)
+    return stack(x)
