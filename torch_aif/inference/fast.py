@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import threading
 import types
 from collections.abc import Mapping
@@ -162,10 +163,8 @@ BACKENDS = ("inductor", "dynamo")
 #: (CPU; Inductor applies it only while a graph's intermediates total <= 100 KB, i.e. at small
 #: batch): the fused kernel's ~45 intermediate buffers live on the C stack instead of ~45 heap
 #: allocations per call (batch 1: raw graph call ~32 -> ~15 us, docs/perf_notes.md).
-TRACED_INDUCTOR_OPTIONS = {"size_asserts": False, "cpp_wrapper": True,
-                           "aot_inductor.allow_stack_allocation": True}
-
 _STACK_OPTION = "aot_inductor.allow_stack_allocation"
+TRACED_INDUCTOR_OPTIONS = {"size_asserts": False, "cpp_wrapper": True, _STACK_OPTION: True}
 
 _aten = torch.ops.aten
 _STRUCTURE_EPOCH = [0]      # bumped whenever any nn.Module registers a parameter/buffer/submodule
@@ -208,6 +207,7 @@ def small_gemm_decompositions(max_rows: int = SMALL_GEMM_ROWS) -> dict:
     return {_aten.mm.default: mm, _aten.bmm.default: mm, _aten.addmm.default: addmm}
 
 
+@functools.cache
 def _stack_wrapper_class():
     """Inductor's CPU C++ wrapper that stack-allocates intermediates, but never graph outputs.
 
@@ -218,8 +218,6 @@ def _stack_wrapper_class():
     by up to 4 N m in tests/inference/test_fast.py) and would also overwrite any belief a caller
     kept. This subclass heap-allocates every buffer that is (or underlies) a graph output.
     """
-    if "cls" in _STACK_WRAPPER:
-        return _STACK_WRAPPER["cls"]
     from torch._inductor.codegen.cpp_wrapper_cpu_array_ref import CppWrapperCpuArrayRef
     from torch._inductor.virtualized import V
 
@@ -232,11 +230,9 @@ def _stack_wrapper_class():
         def create(is_subgraph, subgraph_name, parent_wrapper, partition_signatures=None):
             return StackIntermediatesCppWrapper()
 
-    _STACK_WRAPPER["cls"] = StackIntermediatesCppWrapper
     return StackIntermediatesCppWrapper
 
 
-_STACK_WRAPPER: dict = {}
 #: our compiles patch a process-wide Inductor registration: one at a time
 _COMPILE_LOCK = threading.Lock()
 
@@ -398,16 +394,15 @@ class TracedStep:
             options["allow_buffer_reuse"] = options["inplace_buffers"] = False
         self.fn, self.raw = self._compile(gm, example, options)
         self.stack_allocation = bool(options.get(_STACK_OPTION))
-        if not _fresh_outputs(self._call, example):
-            if not self.stack_allocation:
-                raise RuntimeError("FastAgent: the compiled step returns tensors that share memory "
-                                   "with its inputs or its previous outputs")
+        fresh = _fresh_outputs(self._call, example)
+        if not fresh and self.stack_allocation:
             # safety net: Inductor's stack-allocating wrapper aliased an output; heap buffers
             self.fn, self.raw = self._compile(gm, example, {**options, _STACK_OPTION: False})
             self.stack_allocation = False
-            if not _fresh_outputs(self._call, example):
-                raise RuntimeError("FastAgent: the compiled step returns tensors that share "
-                                   "memory with its inputs or its previous outputs")
+            fresh = _fresh_outputs(self._call, example)
+        if not fresh:
+            raise RuntimeError("FastAgent: the compiled step returns tensors that share memory "
+                               "with its inputs or its previous outputs")
 
     @staticmethod
     def _compile(gm, example: list, options: dict):
@@ -470,7 +465,7 @@ class TracedStep:
             return self.fn(*inputs)
 
     def __call__(self, inputs: tuple):
-        out = self.raw(list(inputs)) if self.raw is not None else self._call(inputs)
+        out = self._call(inputs)
         return AgentState(*out[:5]), out[5]
 
 

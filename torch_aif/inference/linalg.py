@@ -49,7 +49,6 @@ def spd_solve(A: Tensor, b: Tensor) -> Tensor:
     return unrolled_spd_solve(A, b, torch.sqrt, lambda xs: torch.stack(xs, dim=-1))
 
 
-
 def unrolled_spd_solve(A, b, sqrt, stack):
     """The unrolled Cholesky solve of :func:`spd_solve` for any array type with ``[..., i, j]``
     indexing and arithmetic: ``sqrt(t)`` and ``stack(list) -> (..., n)`` are that library's
