@@ -1,13 +1,13 @@
 """Benchmark one active-inference agent step (belief + action) in a control loop.
 
-Models: 2-layer 64-unit tanh MLPs, ``g_v`` (2 -> 2) and ``h`` (6 -> 2), float32 (issue 4,
-"Benchmark"). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
+Models: 2-layer 64-unit tanh MLPs, ``g_v`` (n -> 2) and ``h`` (3n -> n), float32 (issue 4,
+"Benchmark"), for each ``n`` in ``--joints`` (default 2 and 7: the default arm and a Panda). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
 and :class:`FastAgent` (the same ``agent_step`` compiled: traced + Inductor by default, or
 ``torch.compile`` with ``backend="dynamo"``). Default configuration:
 joint goal (attractor prior on ``mu2``), direct Gauss-Newton action path, torque limits.
 
 Control loop, every step: observation tensors in (``q, qd`` from a trivial plant
-``qd += dt a, q += dt qd``, a fake camera ``v = 100 q, vd = 100 qd``, ``visible``), action out.
+``qd += dt a, q += dt qd``, a fake camera ``v = 100 q[:2], vd = 100 qd[:2]``, ``visible``), action out.
 
 Prints: per-step latency at batch 1 (wall and CPU time, median of interleaved repeats), agent-steps/s at
 larger batches, compile time (first call, cold unless the Inductor cache is warm), threads and
@@ -68,15 +68,15 @@ def make_agent(variant: str, g_v, h, cfg: AgentConfig):
     return FastAgent(g_v=g_v, h=h, config=cfg, **settings[variant])
 
 
-def control_loop(agent, batch: int, steps: int):
-    """Run ``steps`` control-loop steps; returns (wall s/step, cpu s/step, last action)."""
-    agent.reset(torch.zeros(batch, 2))
-    q = torch.full((batch, 2), 0.3)
-    qd = torch.zeros(batch, 2)
+def control_loop(agent, batch: int, steps: int, n: int = 2):
+    """Run ``steps`` control-loop steps of ``n`` joints; returns (wall s/step, cpu s/step, last action)."""
+    agent.reset(torch.zeros(batch, n))
+    q = torch.full((batch, n), 0.3)
+    qd = torch.zeros(batch, n)
     vis = torch.ones(batch, dtype=torch.bool)
     w0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
-        a = agent.step({"q": q, "qd": qd, "v": 100.0 * q, "vd": 100.0 * qd, "visible": vis})
+        a = agent.step({"q": q, "qd": qd, "v": 100.0 * q[:, :2], "vd": 100.0 * qd[:, :2], "visible": vis})
         qd = qd + DT * a                       # trivial plant: the action drives the loop
         q = q + DT * qd
     w1, c1 = time.perf_counter(), time.process_time()
@@ -108,6 +108,8 @@ def main(argv=None):
     ap.add_argument("--cold", action="store_true",
                     help="disable Inductor's on-disk caches so 'compile s' is a cold compile")
     ap.add_argument("--jvp", default="reverse", choices=("forward", "reverse"))
+    ap.add_argument("--joints", default="2,7",
+                    help="joint counts n for the batch-1 table (the sweep uses the first)")
     args = ap.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     sweep_variants = variants if args.sweep_variants is None else [
@@ -117,42 +119,56 @@ def main(argv=None):
     if args.cold:
         torch._inductor.config.force_disable_caches = True
 
-    g_v, h = tanh_mlp(2, 2, seed=0), tanh_mlp(6, 2, seed=1)
-    cfg = AgentConfig(torque_limit=[5.0, 5.0], jvp=args.jvp)
-    q_star = torch.tensor([0.1, -0.1])
+    joints = [int(n) for n in args.joints.split(",") if n]
+
+    def models(n):
+        g_v, h = tanh_mlp(n, 2, seed=0), tanh_mlp(3 * n, n, seed=1)
+        cfg = AgentConfig(torque_limit=[5.0] * n, jvp=args.jvp)
+        q_star = torch.tensor([0.1 if j % 2 == 0 else -0.1 for j in range(n)])
+        return g_v, h, cfg, q_star
+
+    g_v, h, cfg, q_star = models(joints[0])
     print(f"torch {torch.__version__}, {os.cpu_count()} CPU cores, float32, jvp={args.jvp}, "
           f"batch-1 threads={args.threads1}, sweep threads={threads}, "
           f"{'cold compiles' if args.cold else 'Inductor cache as found'}, load avg {load()}")
-    print("models: g_v 2-64-64-2 tanh, h 6-64-64-2 tanh; config: attractor joint goal, direct "
+    print("models: g_v n-64-64-2 tanh, h 3n-64-64-n tanh; config: attractor joint goal, direct "
           "Gauss-Newton action, torque limit 5 N m")
 
     agents, compile_s = {}, {}
     torch.set_num_threads(args.threads1)
     print("\n== batch 1, control loop (observation in, action out, every step) ==")
     print(f"medians of {args.repeats} interleaved repeats of {args.steps1} steps; 'best' = fastest repeat")
-    print(f"{'variant':18s} {'compile s':>9s} {'wall us/step':>13s} {'cpu us/step':>12s} {'best us':>9s}")
-    for v in variants:
-        ag = make_agent(v, g_v, h, cfg)
-        ag.reset(torch.zeros(1, 2))
-        ag.set_goal(q_star=q_star)
+    print(f"{'variant':18s} {'n':>3s} {'compile s':>9s} {'wall us/step':>13s} {'cpu us/step':>12s} "
+          f"{'best us':>9s}")
+    cells = [(v, n) for n in joints for v in variants]
+    for v, n in cells:
+        g_v_n, h_n, cfg_n, q_star_n = models(n)
+        ag = make_agent(v, g_v_n, h_n, cfg_n)
+        ag.reset(torch.zeros(1, n))
+        ag.set_goal(q_star=q_star_n)
         t0 = time.perf_counter()
-        control_loop(ag, 1, 3)                 # first calls: compile (compiled variants)
-        compile_s[v] = time.perf_counter() - t0
-        agents[v] = ag
-    # interleaved repeats (A B C A B C ...): load changes hit every variant alike
-    rows = {v: [] for v in variants}
+        control_loop(ag, 1, 3, n)              # first calls: compile (compiled variants)
+        compile_s[v, n] = time.perf_counter() - t0
+        agents[v, n] = ag
+    # interleaved repeats (A B C A B C ...): load changes hit every cell alike
+    rows = {c: [] for c in cells}
     for _ in range(args.repeats):
-        for v in variants:
-            rows[v].append(control_loop(agents[v], 1, args.steps1))
-    base = None
-    for v in variants:
-        wall = statistics.median(r[0] for r in rows[v])
-        cpu = statistics.median(r[1] for r in rows[v])
-        best = min(r[0] for r in rows[v])
-        base = base or wall
-        print(f"{v:18s} {compile_s[v]:9.1f} {wall * 1e6:13.1f} {cpu * 1e6:12.1f} {best * 1e6:9.1f}  "
-              f"x{base / wall:.1f} vs first row", flush=True)
+        for v, n in cells:
+            rows[v, n].append(control_loop(agents[v, n], 1, args.steps1, n))
+    walls = {}
+    for v, n in cells:
+        wall = statistics.median(r[0] for r in rows[v, n])
+        cpu = statistics.median(r[1] for r in rows[v, n])
+        best = min(r[0] for r in rows[v, n])
+        walls[v, n] = wall
+        base = walls[variants[0], n]
+        ratio = f"x{base / wall:.1f} vs {variants[0]}"
+        if n != joints[0] and (v, joints[0]) in walls:
+            ratio += f", {wall / walls[v, joints[0]]:.2f}x its n={joints[0]} time"
+        print(f"{v:18s} {n:3d} {compile_s[v, n]:9.1f} {wall * 1e6:13.1f} {cpu * 1e6:12.1f} {best * 1e6:9.1f}  "
+              f"{ratio}", flush=True)
     print(f"load avg {load()}")
+    agents = {v: agents[v, joints[0]] for v in variants}
 
     if batches:
         torch.set_num_threads(threads)
@@ -163,12 +179,12 @@ def main(argv=None):
             for v in sweep_variants:
                 ag = agents.get(v) or make_agent(v, g_v, h, cfg)
                 agents[v] = ag
-                ag.reset(torch.zeros(B, 2))
+                ag.reset(torch.zeros(B, joints[0]))
                 ag.set_goal(q_star=q_star)
                 t0 = time.perf_counter()
-                control_loop(ag, B, 2)         # a new batch shape recompiles (dynamic=False)
+                control_loop(ag, B, 2, joints[0])  # a new batch shape recompiles (dynamic=False)
                 c = time.perf_counter() - t0
-                wall, cpu, _ = timed(lambda: control_loop(ag, B, steps), args.repeats)
+                wall, cpu, _ = timed(lambda: control_loop(ag, B, steps, joints[0]), args.repeats)
                 print(f"{v:18s} {B:6d} {c:9.1f} {wall * 1e3:9.3f} {B / wall:14.3e} {B / cpu:18.3e}",
                       flush=True)
         print(f"load avg {load()}")

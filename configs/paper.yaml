@@ -21,7 +21,7 @@ perceive_n_iter: 4        # belief sub-steps per sample while perceiving the fas
 oscillator:
   seed_offset: 500       # perceive: other oscillator seeds than the learning stream
 reach_duration: 5.0
-reach_goal: [0.1, -0.1]   # the paper's Fig. 6 goal (arm 0 of the joint batch)
+reach_goal: null          # Fig. 6 goal of arm 0; null = the home goal ([0.1, -0.1] on the default arm, the paper's)
 n_random_goals: 20
 image_goals: 10
 checkpoint_period: 1.0

@@ -1,4 +1,5 @@
-# Paper Fig. 6: active inference to a joint goal (default q* = [0.1, -0.1]) or an image goal.
+# Paper Fig. 6: active inference to a joint goal (default: the robot's home goal, q* = [0.1, -0.1]
+# on the default arm) or an image goal.
 #   python train/reach.py goal.n_random=20
 #   python train/reach.py goal.kind=image goal.n_random=10
 defaults:
@@ -26,5 +27,6 @@ online:
   steps_per_update: 20
 goal:
   kind: joint
-  q: [0.1, -0.1]        # the paper's Fig. 6 goal
+  q: null              # null = the home goal: [0.1, -0.1] on the default arm (the paper's Fig. 6 goal)
   n_random: 0           # > 0: that many random reachable goals as well (batched)
+  margin_fraction: 0.1  # random goals inside the joint ranges shrunk by 10 % at each end

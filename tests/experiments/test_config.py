@@ -31,8 +31,37 @@ BAD = [
     ("learn", ["robot.urdf=/no/such/arm.urdf"], "robot.urdf", "not found"),  # missing URDF
     ("learn", ["robot.gravity=[0,0]"], "robot.gravity", "3 values"),
     ("learn", ["robot.payload.mass=-1"], "robot.payload.mass", ">= 0"),
+    ("learn", ["robot.urdf=no_such_robot"], "robot.urdf", "unknown zoo robot"),  # neither file nor zoo name
+    ("learn", ["robot.urdf=arms/no_such.urdf"], "robot.urdf", "file not found"),
+    ("learn", ["+robot.locked_joints.j1=abc"], "robot.locked_joints.j1", "converted"),
+    # the camera (CameraConfig.check)
+    ("learn", ["robot.camera.xyz=[1,0,1]", "robot.camera.look_at=[1,0,1]"], "robot.camera.look_at",
+     "equals the eye robot.camera.xyz"),
+    ("learn", ["robot.camera.xyz=[1,0,1]", "robot.camera.rpy=[0,0,0]", "robot.camera.look_at=[0,0,0]"],
+     "robot.camera.rpy", "give rpy or look_at, not both"),
+    ("learn", ["robot.camera.frame=camera_optical_frame", "robot.camera.xyz=[1,0,1]"], "robot.camera.xyz",
+     "not both"),
+    ("learn", ["robot.camera.frame=camera_optical_frame", "robot.camera.parent=forearm"], "robot.camera.parent",
+     "not both"),
+    ("learn", ["robot.camera.xyz=[1,0,1]"], "robot.camera.rpy", "orientation"),
+    ("learn", ["robot.camera.look_at=[0,0,0]"], "robot.camera.xyz", "position is needed"),
+    ("learn", ["robot.camera.xyz=[0,0,2]", "robot.camera.look_at=[0,0,0]"], "robot.camera.up", "parallel"),
+    ("learn", ["robot.camera.xyz=[0,1,2]", "robot.camera.look_at=[0,0,0]", "robot.camera.up=[0,0,0]"],
+     "robot.camera.up", "zero"),
+    ("learn", ["robot.camera.xyz=[1,0]", "robot.camera.rpy=[0,0,0]"], "robot.camera.xyz", "3 values"),
+    ("learn", ["robot.camera.mode=fisheye"], "robot.camera.mode", "one of"),
+    ("learn", ["robot.camera.mode=auto", "robot.camera.frame=ee_link"], "robot.camera.frame", "mode=auto"),
+    ("learn", ["robot.camera.mode=default", "robot.camera.xyz=[1,0,1]"], "robot.camera.xyz", "mode=default"),
+    ("learn", ["robot.camera.mode=frame"], "robot.camera.frame", "needs frame"),
+    ("learn", ["robot.camera.mode=pose", "robot.camera.rpy=[0,0,0]"], "robot.camera.xyz", "position is needed"),
+    ("learn", ["robot.camera.fill=1.5"], "robot.camera.fill", "(0, 1]"),
+    ("learn", ["robot.camera.fill=0"], "robot.camera.fill", "(0, 1]"),
+    ("learn", ["robot.camera.fx=0"], "robot.camera.fx", "> 0"),
+    ("learn", ["robot.camera.samples=3"], "robot.camera.samples", ">= 16"),
     ("reach", ["goal.v=[1,2,3]", "goal.kind=image"], "goal.v", "2 values"),  # bad goal shape
-    ("reach", ["goal.kind=image", "goal.v=null"], "goal.v", "needs v"),
+    ("reach", ["goal.kind=image", "goal.q=[0.1,-0.1]"], "goal.q", "set for an image goal"),
+    ("reach", ["goal.v=[100,100]"], "goal.v", "set for a joint goal"),
+    ("reach", ["goal.margin_fraction=0.5"], "goal.margin_fraction", "must be < 0.5"),
     ("reach", ["goal.kind=polar"], "goal.kind", "one of"),
     ("reach", ["pretrained=/no/such/run"], "pretrained", "no learn checkpoint"),
     ("perceive", ["settle=5", "duration=2"], "settle", "< duration"),
@@ -118,3 +147,110 @@ def test_script_exits_2_with_one_line():
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert lines == [lines[-1]] and lines[0].startswith("error: "), r.stderr
     assert "Traceback" not in r.stderr
+
+
+# ---------------------------------------------------------------- the robot and its camera, built
+GENERAL_URDF = str(ROOT / "tests" / "assets" / "arm4dof_general.urdf")
+
+
+def _build(overrides):
+    from torch_aif.experiments.build import build_arm
+    return build_arm(compose("learn", overrides, ROOT / "configs").robot)
+
+
+# (overrides, the key the message must start with, a word it must contain): errors that need the arm
+BAD_BUILD = [
+    ([f"robot.urdf={GENERAL_URDF}", "+robot.locked_joints.nope=0.0"], "robot.locked_joints", "nope"),
+    ([f"robot.urdf={GENERAL_URDF}", "+robot.locked_joints.j1=5.0"], "robot.locked_joints", "outside"),
+    (["robot.camera.frame=no_such_link"], "robot.camera.frame", "unknown camera frame"),
+    (["robot.camera.xyz=[0,-2,1]", "robot.camera.look_at=[0,0,1]", "robot.camera.parent=nope"],
+     "robot.camera.parent", "unknown link"),
+    (["robot.camera.xyz=[0,2.5,1.0]", "robot.camera.look_at=[0,5,0.8]"], "robot.camera.xyz",
+     "sees none of the end-effector workspace"),            # looking away from the arm
+    (["robot.camera.frame=ee_link"], "robot.camera.frame", "sees none"),  # a link whose axes see nothing
+    (["robot.camera.mode=auto", "robot.camera.cx=100"], "robot.camera.cx", "image centre"),
+]
+
+
+@pytest.mark.parametrize("overrides,key,word", BAD_BUILD, ids=[" ".join(b[0][-2:]) for b in BAD_BUILD])
+def test_bad_robot_build_one_line_error_naming_key(overrides, key, word):
+    with pytest.raises(ConfigError) as ei:
+        _build(overrides)
+    msg = str(ei.value)
+    assert "\n" not in msg, msg
+    assert msg.startswith(f"{key}:"), msg
+    assert word in msg, msg
+
+
+def test_default_camera_mode_is_the_urdf_camera():
+    import torch
+    from torch_aif.robot import default_camera
+    arm, cam = _build([])
+    ref = default_camera(arm)
+    assert cam.placement["mode"] == "frame" and cam.placement["frame"] == "camera_optical_frame"
+    assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height) == (500.0, 500.0, 320.0, 240.0, 640, 480)
+    assert torch.equal(cam.T_world_cam, ref.T_world_cam)
+
+
+def test_urdf_without_camera_frame_builds_an_auto_camera(capsys):
+    import json
+    from torch_aif.robot import camera_summary, workspace_visibility
+    arm, cam = _build([f"robot.urdf={GENERAL_URDF}"])
+    assert arm.n_dof == 4 and cam.frame_name is None
+    assert cam.placement["mode"] == "auto" and cam.placement["config_mode"] == "default"
+    assert (cam.width, cam.height, cam.fx, cam.fy) == (640, 480, 640.0, 640.0)
+    assert cam.placement["visible_fraction"] == 1.0 and 0.5 <= cam.placement["fill"] <= 0.95
+    assert workspace_visibility(arm, cam, 1000, seed=99) >= 0.99
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and out[0].startswith("robot.camera: auto camera at [") and "looking at" in out[0]
+    s = json.loads(json.dumps(camera_summary(cam)))
+    assert s["placement"]["mode"] == "auto" and len(s["placement"]["eye"]) == 3
+    # options reach auto_camera
+    arm, cam = _build([f"robot.urdf={GENERAL_URDF}", "robot.camera.fill=0.6", "robot.camera.width=320",
+                       "robot.camera.height=240", "robot.camera.fx=300"])
+    assert (cam.width, cam.height, cam.fx, cam.fy, cam.cx) == (320, 240, 300.0, 300.0, 160.0)
+    assert abs(cam.placement["fill"] - 0.6) < 0.02
+
+
+def test_xyz_look_at_and_rpy_pose_modes_build():
+    import math
+    import torch
+    from torch_aif.robot import PinholeCamera
+    arm, cam = _build(["robot.camera.xyz=[0.3,-2.5,1.2]", "robot.camera.look_at=[0.2,0.0,0.8]"])
+    assert cam.placement["mode"] == "pose" and cam.frame_name is None
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (500.0, 500.0, 320.0, 240.0)
+    pix, vis = cam.project(torch.tensor([0.2, 0.0, 0.8], dtype=torch.float64))
+    torch.testing.assert_close(pix, torch.tensor([320.0, 240.0], dtype=torch.float64), rtol=0, atol=1e-9)
+    above, _ = cam.project(torch.tensor([0.2, 0.0, 0.9], dtype=torch.float64))
+    assert above[1] < 240.0                                  # world z is up in the image
+    # rpy: the same pose as PinholeCamera.from_pose
+    arm, cam = _build(["robot.camera.xyz=[0.0,-2.0,0.8]", f"robot.camera.rpy=[{-math.pi / 2},0,0]"])
+    ref = PinholeCamera.from_pose([0.0, -2.0, 0.8], [-math.pi / 2, 0, 0], fx=500.0, fy=500.0, cx=320.0,
+                                  cy=240.0, width=640, height=480)
+    torch.testing.assert_close(cam.T_world_cam, ref.T_world_cam, rtol=0, atol=1e-12)
+    # on a moving parent link: the camera follows it (T_world_cam(q) = T_world_forearm(q) T_forearm_cam)
+    arm, cam = _build(["robot.camera.parent=upper_arm", "robot.camera.xyz=[0.0,-0.8,0.2]",
+                       "robot.camera.look_at=[0.35,0.0,-0.1]"])
+    assert cam.frame_name == "upper_arm" and cam.placement["moving"]
+    q = torch.tensor([[0.3, -0.4], [1.0, 0.5]], dtype=torch.float64)
+    T_wc = arm.frame_pose(q, "upper_arm") @ torch.tensor(cam.placement["T_parent_cam"], dtype=torch.float64)
+    torch.testing.assert_close(cam.ee_pixels(arm, q)[0], cam.project(arm.forward_kinematics(q), T_wc)[0])
+
+
+@pytest.mark.parametrize("robot,n_dof", [("panda", 7), ("ur5", 6)])
+def test_zoo_robot_groups(robot, n_dof):
+    pytest.importorskip("torch_aif.robot.zoo")
+    from torch_aif.robot.zoo import ZooError, zoo_urdf
+    try:
+        zoo_urdf(robot)
+    except ZooError as e:
+        pytest.skip(str(e))
+    cfg = compose("reach", [f"robot={robot}"], ROOT / "configs")
+    assert cfg.robot.urdf == robot and cfg.robot.camera.mode == "auto"
+    compose("learn", [f"robot.urdf={robot}"], ROOT / "configs")   # a zoo name is not "file not found"
+    from torch_aif.experiments.build import build_arm
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        arm, cam = build_arm(cfg.robot)
+    assert arm.n_dof == n_dof and cam.placement["mode"] == "auto" and cam.placement["visible_fraction"] == 1.0

@@ -56,10 +56,47 @@ def test_not_a_robot_element(tmp_path):
 def test_branching_moving_side_branch_names_the_joint(tmp_path):
     parts = good_parts() + [joint("side_joint", "l1", "side", "revolute"), link("side")]
     path = write_urdf(tmp_path, robot(*parts))
-    with pytest.raises(URDFError, match=r"branching \(non-serial\) tree.*'j2'.*'side_joint'"):
-        Arm.from_urdf(path)  # default ee_link cannot choose between the two branches
-    with pytest.raises(URDFError, match=r"branching \(non-serial\) tree: moving joint 'side_joint'"):
+    with pytest.raises(URDFError, match=r"branching \(non-serial\) tree: moving joint 'side_joint'"
+                                        r".*locked_joints=\{'side_joint': value\}") as e:
         Arm.from_urdf(path, ee_link="tip")
+    assert "\n" not in str(e.value)
+    # the fix the message names
+    arm = Arm.from_urdf(path, ee_link="tip", locked_joints={"side_joint": 0.5})
+    assert arm.joint_names == ["j1", "j2"] and arm.locked_joints == {"side_joint": 0.5}
+    # the default ee_link stops where the moving branches split (like the Panda's hand) and
+    # locks what lies beyond
+    arm = Arm.from_urdf(path)
+    assert arm.ee_link == "l1" and arm.joint_names == ["j1"]
+    assert arm.locked_joints == {"j2": 0.0, "side_joint": 0.0}
+
+
+def test_branching_before_any_moving_joint_is_an_error(tmp_path):
+    parts = good_parts() + [joint("side_joint", "base", "side", "revolute"), link("side")]
+    with pytest.raises(URDFError, match=r"branching \(non-serial\) tree: link 'base' has several "
+                                        r"branches.*'j1', 'side_joint'.*before any moving joint"
+                                        r".*locked_joints="):
+        Arm.from_urdf(write_urdf(tmp_path, robot(*parts)))
+
+
+@pytest.mark.parametrize("locked, match", [
+    ({"j9": 0.1}, r"locked_joints names 'j9', which is not a joint of the URDF \(moving joints: \['j1', 'j2'\]\)"),
+    ({"tool": 0.0}, r"locked_joints names joint 'tool', which is a fixed joint"),
+    ({"j2": 1.5}, r"locked_joints\['j2'\] = 1.5 is outside the joint range \[-1.0, 1.0\]"),
+    ({"j2": math.nan}, r"locked_joints\['j2'\] = nan is not finite"),
+    ({"j2": "a"}, r"locked_joints\['j2'\] = 'a' is not a number"),
+])
+def test_bad_locked_joints_name_the_joint(tmp_path, locked, match):
+    with pytest.raises(URDFError, match=match) as e:
+        Arm.from_urdf(write_urdf(tmp_path, robot(*good_parts())), locked_joints=locked)
+    assert "\n" not in str(e.value) and "robot.urdf" in str(e.value)
+
+
+def test_locking_every_moving_joint_leaves_no_moving_joint(tmp_path):
+    path = write_urdf(tmp_path, robot(*good_parts()))
+    with pytest.raises(URDFError, match="no moving joint between the root 'base' and ee_link 'tip'"):
+        Arm.from_urdf(path, locked_joints={"j1": 0.0, "j2": 0.0})
+    with pytest.raises(TypeError, match="locked_joints must be a mapping"):
+        Arm.from_urdf(path, locked_joints=["j1"])
 
 
 def test_fixed_side_branch_with_mass_is_lumped(tmp_path):
@@ -100,6 +137,8 @@ def test_unsupported_joint_type_names_the_joint(tmp_path, jtype):
 @pytest.mark.parametrize("bad, match", [
     ('<limit lower="1" upper="-1" effort="1" velocity="1"/>', r"joint 'j2' has lower limit 1.0 > upper"),
     ('<limit lower="abc" upper="1" effort="1" velocity="1"/>', r"joint 'j2' <limit> attribute lower='abc'"),
+    ('<limit lower="0.5" upper="0.5" effort="1" velocity="1"/>',
+     r"joint 'j2' has an empty range \(lower == upper == 0.5\)"),
     ('<limit lower="-1" upper="1" effort="1" velocity="1"/><dynamics damping="-0.1"/>',
      r"joint 'j2' damping must be finite and >= 0"),
 ])
@@ -140,7 +179,8 @@ def test_tree_structure_errors(tmp_path):
         Arm.from_urdf(write_urdf(tmp_path, robot(*parts), "b.urdf"))
     with pytest.raises(URDFError, match="ee_link 'hand' is not a link"):
         Arm.from_urdf(write_urdf(tmp_path, robot(*good_parts()), "c.urdf"), ee_link="hand")
-    with pytest.raises(URDFError, match="moving joint 'j1' lies beyond ee_link 'base'"):
+    # the moving joints beyond ee_link are locked, and then none is left
+    with pytest.raises(URDFError, match="d.urdf: no moving joint between the root 'base' and ee_link 'base'"):
         Arm.from_urdf(write_urdf(tmp_path, robot(*good_parts()), "d.urdf"), ee_link="base")
     only_fixed = robot(link("base", False), joint("bolt", "base", "l1", "fixed"), link("l1"))
     with pytest.raises(URDFError, match="no moving joint"):

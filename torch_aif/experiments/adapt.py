@@ -26,7 +26,7 @@ from . import figures
 from .build import agent_state, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
 from .learn import OnlineH, enable_readout, make_change_detector, obtain_models
 from .perceive import _Obs, _obs_dict, free_energy_scalars
-from .reach import random_joint_goals
+from .reach import home_posture, random_joint_goals
 from .runs import Recorder, Run, progress
 
 
@@ -55,11 +55,12 @@ def run_adapt(cfg, run_dir=None) -> dict:
                      make_change_detector(cfg.online))
     enable_readout(h, cfg.online)
     sim = build_sim(cfg.sim, arm, camera, (1,), cfg.seed)
-    obs = sim.reset()
+    obs = sim.reset(q0=home_posture(arm, cfg.goal_margin_fraction))
     agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend)
     agent.reset(obs.q.clone())
     n_goals = max(1, math.ceil(cfg.duration / cfg.goal_period))
-    goals = random_joint_goals(arm, n_goals, cfg.goal_margin, torch.Generator().manual_seed(cfg.seed + 99))
+    goals = random_joint_goals(arm, n_goals, cfg.goal_margin, torch.Generator().manual_seed(cfg.seed + 99),
+                               cfg.goal_margin_fraction)
 
     total = round(cfg.duration / dt)
     k_attach = round(cfg.attach_at / dt)

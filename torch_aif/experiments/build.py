@@ -24,32 +24,95 @@ def _msg(e: Exception) -> str:
 
 
 def build_arm(robot, dtype=torch.float64, device="cpu", prefix: str = "robot."):
-    """``(arm, camera)`` from a :class:`~torch_aif.experiments.schemas.RobotConfig`."""
-    from torch_aif.robot import DEFAULT_URDF, Arm, PinholeCamera, default_camera
-    path = robot.urdf or DEFAULT_URDF
+    """``(arm, camera)`` from a :class:`~torch_aif.experiments.schemas.RobotConfig`.
+
+    ``robot.urdf`` is a file or a zoo robot name (:meth:`RobotConfig.resolve`); the camera is
+    built in the mode of :class:`~torch_aif.experiments.schemas.CameraConfig` (default -> the
+    URDF's ``camera_optical_frame`` or auto; frame; pose on a parent link; auto). A camera that
+    sees none of the sampled end-effector workspace is a ConfigError. The chosen camera is
+    described by ``torch_aif.robot.camera_summary(camera)`` (its ``placement`` says the mode;
+    for auto, the whole ``auto_camera`` info); an auto camera also prints one line.
+    """
+    from torch_aif.robot import DEFAULT_CAMERA_FRAME, Arm, PinholeCamera, auto_camera, workspace_visibility
+    from torch_aif.robot.camera import look_at_transform
+    from torch_aif.robot.urdf import make_transform
+    path, ee_link, locked = robot.resolve(prefix)
+    kw = dict(ee_link=ee_link, dtype=dtype, device=device, gravity=tuple(float(g) for g in robot.gravity))
+    if locked:
+        kw["locked_joints"] = {str(k): float(v) for k, v in locked.items()}
     try:
-        arm = Arm.from_urdf(path, ee_link=robot.ee_link, dtype=dtype, device=device,
-                            gravity=tuple(float(g) for g in robot.gravity))
+        arm = Arm.from_urdf(path, **kw)
     except FileNotFoundError as e:
         raise ConfigError(f"{prefix}urdf: {_msg(e)}") from None
     except (ValueError, TypeError, KeyError) as e:
-        key = "ee_link" if robot.ee_link is not None and str(robot.ee_link) in str(e) else "urdf"
-        raise ConfigError(f"{prefix}{key}: {_msg(e)}") from None
+        msg = _msg(e)
+        if "locked_joints" in msg:
+            key = "locked_joints"
+        elif ee_link is not None and str(ee_link) in msg:
+            key = "ee_link"
+        else:
+            key = "urdf"
+        raise ConfigError(f"{prefix}{key}: {msg}") from None
     if robot.payload.mass > 0:
         try:
             arm.add_payload(robot.payload.mass, robot.payload.com_offset)
         except (ValueError, TypeError) as e:
             raise ConfigError(f"{prefix}payload: {_msg(e)}") from None
+
     cam = robot.camera
+    cp = prefix + "camera."
+    mode = cam.resolved_mode()
+    frame = cam.frame
+    if mode == "default":
+        mode, frame = ("frame", DEFAULT_CAMERA_FRAME) if DEFAULT_CAMERA_FRAME in arm.link_names else ("auto", None)
+    W, H = int(cam.width), int(cam.height)
+    key = {"frame": "frame", "pose": "xyz", "auto": "mode"}[mode]
     try:
-        if cam.frame is None:
-            camera = default_camera(arm)
+        if mode == "auto":
+            for k in ("cx", "cy"):
+                if getattr(cam, k) is not None:
+                    raise ConfigError(f"{cp}{k}: the auto camera puts the principal point at the image "
+                                      "centre; drop cx / cy")
+            camera, info = auto_camera(arm, width=W, height=H, fx=cam.fx, fy=cam.fy, fill=cam.fill,
+                                       n_samples=int(cam.samples))
+            eye = ", ".join(f"{x:.3f}" for x in info["eye"])
+            tgt = ", ".join(f"{x:.3f}" for x in info["target"])
+            print(f"{cp.rstrip('.')}: auto camera at [{eye}] looking at [{tgt}] (fx {camera.fx:g}, "
+                  f"{W}x{H}, fills {info['fill']:.2f} of the image, "
+                  f"{100 * info['visible_fraction']:.1f} % of {info['n_samples']} workspace samples visible)")
         else:
-            camera = PinholeCamera.from_frame(arm, cam.frame, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
-                                              width=cam.width, height=cam.height)
+            fx = 500.0 if cam.fx is None else float(cam.fx)
+            fy = fx if cam.fy is None else float(cam.fy)
+            cx = W / 2.0 if cam.cx is None else float(cam.cx)
+            cy = H / 2.0 if cam.cy is None else float(cam.cy)
+            intr = dict(fx=fx, fy=fy, cx=cx, cy=cy, width=W, height=H)
+            if mode == "frame":
+                camera = PinholeCamera.from_frame(arm, frame, **intr)
+            else:
+                parent = arm.root_link if cam.parent is None else cam.parent
+                if parent not in arm.link_names:
+                    raise ConfigError(f"{cp}parent: unknown link {parent!r}; URDF links: {arm.link_names}")
+                if cam.look_at is not None:
+                    T_pc = look_at_transform(cam.xyz, cam.look_at, cam.up)
+                else:
+                    T_pc = torch.as_tensor(make_transform(cam.xyz, cam.rpy))
+                camera = PinholeCamera.from_frame(arm, parent, T_frame_cam=T_pc, **intr)
+                camera.placement = {"mode": "pose", "parent": parent, "moving": camera.frame_name is not None,
+                                    "xyz": [float(x) for x in cam.xyz],
+                                    "rpy": None if cam.rpy is None else [float(x) for x in cam.rpy],
+                                    "look_at": None if cam.look_at is None else [float(x) for x in cam.look_at],
+                                    "up": [float(x) for x in cam.up], "T_parent_cam": T_pc.tolist()}
+    except ConfigError:
+        raise
     except (ValueError, TypeError, KeyError) as e:
-        raise ConfigError(f"{prefix}camera.frame: {_msg(e)}") from None
-    camera = camera.to(dtype=dtype, device=device) if hasattr(camera, "to") else camera
+        raise ConfigError(f"{cp}{key}: {_msg(e)}") from None
+    camera.placement["config_mode"] = cam.resolved_mode()
+    camera = camera.to(dtype=dtype, device=device)
+    n_check = 1000
+    if workspace_visibility(arm, camera, n_check) == 0.0:
+        raise ConfigError(f"{cp}{key}: the {mode} camera sees none of the end-effector workspace (0 of "
+                          f"{n_check} sampled joint configurations project into the image); move or "
+                          f"turn it, or use {cp}mode=auto")
     return arm, camera
 
 

@@ -2,7 +2,7 @@
 
     <run dir>/learn/          explore + learn g_v and h      -> fig3_exploration.png, fig5_predictions.png
     <run dir>/perceive/       perception without action      -> fig4_perception.png
-    <run dir>/reach_joint/    arm 0: q* = reach_goal (paper: [0.1, -0.1]) -> fig6_reach.png;
+    <run dir>/reach_joint/    arm 0: q* = reach_goal (default: the home goal, [0.1, -0.1] on the default arm) -> fig6_reach.png;
                               arms 1..n_random_goals: random joint goals
     <run dir>/reach_image/    image_goals random image goals
     <run dir>/fig*.png        copies of the four figures;  metrics.json: every stage's numbers
@@ -15,7 +15,8 @@ import shutil
 
 from .learn import learn_config_from, run_learn
 from .perceive import run_perceive
-from .reach import run_reach
+from .build import build_arm, torch_dtype
+from .reach import home_goal, run_reach
 from .runs import Run
 from .schemas import GoalConfig, PerceiveConfig, ReachConfig
 
@@ -39,7 +40,11 @@ def run_paper(cfg, run_dir=None) -> dict:
     reach_common = {**_common(cfg, ReachConfig), "duration": cfg.reach_duration, "pretrained": pre,
                     "learn_online": cfg.reach_learn_online}
     # arm 0 reaches the paper's goal (Fig. 6), arms 1..N the random joint goals, in one batch
-    reach_specs = [("reach_joint", GoalConfig(kind="joint", q=list(cfg.reach_goal), n_random=cfg.n_random_goals))]
+    reach_goal = cfg.reach_goal
+    if reach_goal is None:  # the robot's home goal ([0.1, -0.1] on the default arm)
+        arm, _ = build_arm(cfg.robot, torch_dtype(cfg.dtype), cfg.device)
+        reach_goal = home_goal(arm, GoalConfig().margin_fraction).tolist()
+    reach_specs = [("reach_joint", GoalConfig(kind="joint", q=list(reach_goal), n_random=cfg.n_random_goals))]
     if cfg.image_goals:
         reach_specs.append(("reach_image", GoalConfig(kind="image", n_random=cfg.image_goals)))
     for name, goal in reach_specs:

@@ -1,8 +1,8 @@
 """``reach``: the paper's Fig. 6, active inference to a joint goal or an image goal.
 
 One goal (``goal.q`` or ``goal.v``) and/or ``goal.n_random`` random reachable goals, all run at
-once as a batch of arms (arm ``i`` gets goal ``i``; a given joint goal ``goal.q`` is arm 0, then
-the random ones; for image goals ``n_random > 0`` replaces ``goal.v``). Random joint goals are uniform in the joint limits
+once as a batch of arms (arm ``i`` gets goal ``i``; the joint goal ``goal.q`` (null: the robot's
+home goal, ``home_goal``) is arm 0, then the random ones; for image goals ``n_random > 0`` replaces ``goal.v``). Random joint goals are uniform in the joint limits
 shrunk by ``goal.margin``; random image goals are the true pixel images of such joint goals
 (resampled until visible), so every goal is reachable. Success: after ``duration`` s the joint
 error ``|q - q*|`` (Euclidean, rad) is below ``goal.tolerance`` (default 0.01 rad), or for image
@@ -23,27 +23,48 @@ from .perceive import _Obs, _obs_dict, belief_scalars
 from .runs import Recorder, Run, progress
 
 
-def goal_box(arm, margin: float):
-    """Joint-goal sampling box: limits shrunk by ``margin`` (infinite limits: +-pi/2)."""
+def goal_box(arm, margin: float, margin_fraction: float = 0.0):
+    """Joint-goal sampling box ``(lo, hi)`` (n,): the limits shrunk per joint by
+    ``max(margin, margin_fraction * (upper - lower))`` (infinite limits count as +-pi/2); a joint
+    whose range is too small for that gets its mid-range."""
     lo = torch.where(torch.isfinite(arm.q_lower), arm.q_lower, arm.q_lower.new_tensor(-math.pi / 2))
     hi = torch.where(torch.isfinite(arm.q_upper), arm.q_upper, arm.q_upper.new_tensor(math.pi / 2))
-    lo2, hi2 = lo + margin, hi - margin
+    m = torch.clamp(margin_fraction * (hi - lo), min=margin)
+    lo2, hi2 = lo + m, hi - m
     bad = lo2 >= hi2
     mid = 0.5 * (lo + hi)
     return torch.where(bad, mid, lo2), torch.where(bad, mid, hi2)
 
 
-def random_joint_goals(arm, n_goals: int, margin: float, gen: torch.Generator):
-    lo, hi = goal_box(arm, margin)
+def home_posture(arm, margin_fraction: float = 0.1):
+    """The start posture of reach / adapt runs, (n,): ``q = 0`` clamped into the goal box
+    (``goal_box(arm, 0, margin_fraction)``), so no arm starts on a joint stop (the Panda's elbow
+    range is [-3.07, -0.07]: zero lies outside it). On the default arm: ``q = 0``."""
+    lo, hi = goal_box(arm, 0.0, margin_fraction)
+    return torch.minimum(torch.maximum(torch.zeros_like(lo), lo), hi)
+
+
+def home_goal(arm, margin_fraction: float = 0.1):
+    """The default joint goal, (n,): the home posture plus ``+0.1, -0.1, +0.1, ...`` rad, clamped
+    into the goal box. On the default arm this is the paper's Fig. 6 goal ``[0.1, -0.1]``."""
+    lo, hi = goal_box(arm, 0.0, margin_fraction)
+    step = torch.tensor([0.1 if j % 2 == 0 else -0.1 for j in range(arm.n_dof)]).to(lo)
+    return torch.minimum(torch.maximum(home_posture(arm, margin_fraction) + step, lo), hi)
+
+
+def random_joint_goals(arm, n_goals: int, margin: float, gen: torch.Generator, margin_fraction: float = 0.0):
+    """``(n_goals, n)`` joint goals uniform in ``goal_box(arm, margin, margin_fraction)``."""
+    lo, hi = goal_box(arm, margin, margin_fraction)
     u = torch.rand((n_goals, arm.n_dof), generator=gen, dtype=torch.float64).to(lo)
     return lo + (hi - lo) * u
 
 
-def random_image_goals(arm, camera, n_goals: int, margin: float, gen: torch.Generator, tries: int = 50):
+def random_image_goals(arm, camera, n_goals: int, margin: float, gen: torch.Generator, tries: int = 50,
+                       margin_fraction: float = 0.0):
     """``(v_star (N, 2), q_star (N, n))``: images of random joint goals that the camera sees."""
     out_v, out_q = [], []
     for _ in range(tries):
-        q = random_joint_goals(arm, 4 * n_goals, margin, gen)
+        q = random_joint_goals(arm, 4 * n_goals, margin, gen, margin_fraction)
         v, vis = camera.ee_pixels(arm, q)
         out_v.append(v[vis]), out_q.append(q[vis])
         if sum(x.shape[0] for x in out_v) >= n_goals:
@@ -61,20 +82,29 @@ def make_goals(cfg, arm, camera):
     gen = torch.Generator().manual_seed(int(cfg.seed) + 77)
     dtype = arm.q_lower.dtype
     if g.kind == "joint":
-        qs = []
-        if g.q is not None:  # the given goal first, then the random ones
+        # the given goal (null: the home goal) first, then the random ones
+        if g.q is not None:
             q = torch.tensor([g.q], dtype=dtype)
             lo, hi = arm.q_lower, arm.q_upper
             if bool(((q < lo) | (q > hi)).any()):
                 raise ConfigError(f"goal.q: {list(g.q)} is outside the joint limits "
                                   f"[{lo.tolist()}, {hi.tolist()}]")
-            qs.append(q)
+        else:
+            q = home_goal(arm, g.margin_fraction)[None].to(dtype)
+        qs = [q]
         if g.n_random:
-            qs.append(random_joint_goals(arm, g.n_random, g.margin, gen))
+            qs.append(random_joint_goals(arm, g.n_random, g.margin, gen, g.margin_fraction))
         return "joint", torch.cat(qs), None
     if g.n_random:
-        v, q = random_image_goals(arm, camera, g.n_random, g.margin, gen)
+        v, q = random_image_goals(arm, camera, g.n_random, g.margin, gen, margin_fraction=g.margin_fraction)
         return "image", q, v
+    if g.v is None:  # the home goal's image
+        q = home_goal(arm, g.margin_fraction)[None]
+        v, vis = camera.ee_pixels(arm, q)
+        if not bool(vis.all()):
+            raise ConfigError(f"goal.v: the home goal's image {v[0].tolist()} is outside the camera image; "
+                              "give goal.v or use goal.n_random")
+        return "image", q, v.to(dtype)
     return "image", None, torch.tensor([g.v], dtype=dtype)
 
 
@@ -89,7 +119,7 @@ def run_reach(cfg, run_dir=None) -> dict:
     dt = cfg.sim.dt
     B = (q_star if q_star is not None else v_star).shape[0]
     sim = build_sim(cfg.sim, arm, camera, (B,), cfg.seed)
-    q0 = None if cfg.q0 is None else torch.tensor(cfg.q0, dtype=dtype)
+    q0 = home_posture(arm, cfg.goal.margin_fraction) if cfg.q0 is None else torch.tensor(cfg.q0, dtype=dtype)
     try:
         obs = sim.reset(q0=q0)
     except ValueError as e:
@@ -192,7 +222,7 @@ def run_reach(cfg, run_dir=None) -> dict:
         "hit_joint_limit": int(hit_limit.sum()), "diverged": int(agent.diverged.sum()),
         "final_errors": final_err.tolist(),
     }
-    n_given = 1 if (kind == "joint" and cfg.goal.q is not None) else 0
+    n_given = 1 if kind == "joint" else 0
     if cfg.goal.n_random:
         metrics["random_success_fraction"] = float(success[n_given:].double().mean())
     if n_given:

@@ -96,37 +96,153 @@ class PayloadConfig:
         length(prefix, "com_offset", self.com_offset, 3)
 
 
+CAMERA_MODES = ("default", "frame", "pose", "auto")
+
+
 @dataclass
 class CameraConfig:
-    """``frame: null`` uses ``torch_aif.robot.default_camera(arm)`` (the camera of the default URDF).
+    """The camera: where it is (``mode``) and its intrinsics. ``mode: null`` is inferred from the
+    keys set: ``frame`` -> frame, ``xyz`` (``rpy`` / ``look_at`` / ``parent``) -> pose, none -> default.
 
-    Otherwise a pinhole camera at the URDF link ``frame`` with the given intrinsics.
+    * ``default``: the URDF link ``camera_optical_frame`` when the arm has one (the camera of
+      ``DEFAULT_URDF``, ``torch_aif.robot.default_camera``), else ``auto``.
+    * ``frame``: the URDF link ``frame`` is the camera (its axes OpenCV: z forward, x right, y down).
+    * ``pose``: on link ``parent`` (null = the root link, i.e. the world) at ``xyz``, turned by
+      ``rpy`` (URDF convention ``Rz(yaw) Ry(pitch) Rx(roll)``) or looking at the point
+      ``look_at`` with ``up`` up in the image; ``xyz``, ``look_at``, ``up`` in the parent's frame.
+      A moving parent carries the camera: ``T_world_cam(q) = T_world_parent(q) @ T_parent_cam``.
+    * ``auto``: ``torch_aif.robot.auto_camera``: a fixed camera that frames the whole sampled
+      end-effector workspace (``samples`` FK samples) in ``fill`` of the image.
+
+    Intrinsics: ``width`` x ``height`` (640x480); ``fx`` null = 500 (frame, pose) or ``width``
+    (auto: a 53 deg horizontal field of view); ``fy`` null = ``fx``; ``cx, cy`` null = the image
+    centre (auto always uses the centre).
     """
-    frame: Optional[str] = None
-    fx: float = 500.0
-    fy: float = 500.0
-    cx: float = 320.0
-    cy: float = 240.0
+    mode: Optional[str] = None               # default | frame | pose | auto; null = inferred
+    frame: Optional[str] = None              # frame mode: the URDF link that is the camera
+    parent: Optional[str] = None             # pose mode: the link carrying the camera; null = root
+    xyz: Optional[List[float]] = None        # pose mode: camera position in the parent frame, m
+    rpy: Optional[List[float]] = None        # pose mode: orientation (URDF rpy), or ...
+    look_at: Optional[List[float]] = None    # ... the point the optical axis goes through
+    up: List[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])  # with look_at: image up
+    fill: float = 0.8                        # auto: fraction of the image the workspace fills
+    samples: int = 2048                      # auto: joint configurations sampled
+    fx: Optional[float] = None
+    fy: Optional[float] = None
+    cx: Optional[float] = None
+    cy: Optional[float] = None
     width: int = 640
     height: int = 480
 
+    _POSE_KEYS = ("xyz", "rpy", "look_at", "parent")
+
+    def resolved_mode(self) -> str:
+        """``mode``, or the one the keys set imply (``default`` still depends on the arm)."""
+        if self.mode is not None:
+            return self.mode
+        if self.frame is not None:
+            return "frame"
+        if any(getattr(self, k) is not None for k in self._POSE_KEYS):
+            return "pose"
+        return "default"
+
     def check(self, prefix: str) -> None:
-        for k in ("fx", "fy", "width", "height"):
-            gt0(prefix, k, getattr(self, k))
+        if self.mode is not None:
+            one_of(prefix, "mode", self.mode, CAMERA_MODES)
+        for k in ("xyz", "rpy", "look_at", "up"):
+            v = getattr(self, k)
+            length(prefix, k, v, 3)
+            for x in v or ():
+                _num(prefix, k, x)
+        for k in ("fx", "fy"):
+            if getattr(self, k) is not None:
+                gt0(prefix, k, getattr(self, k))
+        for k in ("cx", "cy"):
+            if getattr(self, k) is not None:
+                _num(prefix, k, getattr(self, k))
+        gt0(prefix, "width", self.width)
+        gt0(prefix, "height", self.height)
+        f = _num(prefix, "fill", self.fill)
+        if not 0.0 < f <= 1.0:
+            raise ConfigError(f"{prefix}fill: must be in (0, 1], got {self.fill!r}")
+        ge(prefix, "samples", self.samples, 16)
+        pose_set = [k for k in self._POSE_KEYS if getattr(self, k) is not None]
+        mode = self.resolved_mode()
+        if mode in ("default", "auto"):
+            for k in ["frame"] + pose_set:
+                if getattr(self, k) is not None:
+                    raise ConfigError(f"{prefix}{k}: not used with mode={mode}; drop it or choose "
+                                      "mode=frame (frame) / mode=pose (xyz with rpy or look_at)")
+            return
+        if self.frame is not None and pose_set:
+            raise ConfigError(f"{prefix}{pose_set[0]}: give frame (the camera is that URDF link) or "
+                              "parent/xyz/rpy/look_at (a camera placed on a link), not both")
+        if mode == "frame":
+            if self.frame is None:
+                raise ConfigError(f"{prefix}frame: mode=frame needs frame (a URDF link)")
+            return
+        # pose
+        if self.rpy is not None and self.look_at is not None:
+            raise ConfigError(f"{prefix}rpy: give rpy or look_at, not both")
+        if self.xyz is None:
+            raise ConfigError(f"{prefix}xyz: the camera position is needed in pose mode "
+                              f"(with rpy or look_at{', given ' + ', '.join(pose_set) if pose_set else ''})")
+        if self.rpy is None and self.look_at is None:
+            raise ConfigError(f"{prefix}rpy: give rpy or look_at with xyz (the camera orientation)")
+        if self.look_at is not None:
+            d = [float(a) - float(b) for a, b in zip(self.look_at, self.xyz)]
+            dn = math.sqrt(sum(x * x for x in d))
+            if dn <= 1e-12 * max(1.0, math.sqrt(sum(float(x) ** 2 for x in self.xyz))):
+                raise ConfigError(f"{prefix}look_at: equals the eye {prefix}xyz ({list(self.xyz)}); "
+                                  "the viewing direction is undefined")
+            u = [float(x) for x in self.up]
+            un = math.sqrt(sum(x * x for x in u))
+            cross = [d[1] * u[2] - d[2] * u[1], d[2] * u[0] - d[0] * u[2], d[0] * u[1] - d[1] * u[0]]
+            if un == 0 or math.sqrt(sum(x * x for x in cross)) <= 1e-9 * dn * un:
+                raise ConfigError(f"{prefix}up: {list(self.up)} is parallel to the viewing direction "
+                                  f"look_at - xyz ({d}) or zero; choose another up")
 
 
 @dataclass
 class RobotConfig:
-    urdf: Optional[str] = None               # null = torch_aif.robot.DEFAULT_URDF
-    ee_link: Optional[str] = None            # null = last link of the chain
+    """The body. ``urdf``: a URDF file, or the name of a robot of ``torch_aif.robot.zoo``
+    (``panda``, ``ur5``, ...; from the ``example-robot-data`` package), null = ``DEFAULT_URDF``.
+    For a zoo robot, ``ee_link: null`` and an empty ``locked_joints`` take the zoo entry's."""
+    urdf: Optional[str] = None               # file path | zoo name | null = torch_aif.robot.DEFAULT_URDF
+    ee_link: Optional[str] = None            # null = the zoo entry's, else the URDF default (Arm.from_urdf)
+    locked_joints: Dict[str, float] = field(default_factory=dict)  # joint -> fixed position (rad or m)
     gravity: List[float] = field(default_factory=lambda: [0.0, 0.0, -9.81])
     payload: PayloadConfig = field(default_factory=PayloadConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
 
-    def check(self, prefix: str) -> None:
-        if self.urdf is not None and not Path(self.urdf).expanduser().is_file():
+    def resolve(self, prefix: str = "robot."):
+        """``(urdf path, ee_link, locked_joints)`` for ``Arm.from_urdf``; ConfigError naming
+        ``<prefix>urdf`` for a missing file or an unknown robot name."""
+        if self.urdf is None:
+            from torch_aif.robot import DEFAULT_URDF
+            return DEFAULT_URDF, self.ee_link, dict(self.locked_joints)
+        p = Path(str(self.urdf)).expanduser()
+        if p.is_file():
+            return str(p), self.ee_link, dict(self.locked_joints)
+        name = str(self.urdf)
+        if "/" in name or "\\" in name or p.suffix.lower() in (".urdf", ".xml") or name.startswith("~"):
             raise ConfigError(f"{prefix}urdf: file not found: {self.urdf}")
+        from torch_aif.robot import zoo
+        try:
+            path = zoo.zoo_urdf(name)
+        except zoo.ZooError as e:
+            raise ConfigError(f"{prefix}urdf: no file {name!r} here, and {str(e).splitlines()[0]}") from None
+        entry = zoo.ZOO[name]
+        ee = self.ee_link if self.ee_link is not None else entry.ee_link
+        locked = dict(self.locked_joints) if self.locked_joints else dict(entry.locked_joints)
+        return path, ee, locked
+
+    def check(self, prefix: str) -> None:
+        if self.urdf is not None:
+            self.resolve(prefix)
         length(prefix, "gravity", self.gravity, 3)
+        for k, v in self.locked_joints.items():
+            _num(prefix, f"locked_joints.{k}", v)
 
 
 # ---------------------------------------------------------------------------- the world
@@ -330,26 +446,38 @@ class PerceiveConfig(RunConfig):
 @dataclass
 class GoalConfig:
     """A joint goal ``q`` (one value per joint), an image goal ``v`` (2 px), and/or ``n_random`` random
-    reachable goals of ``kind`` (joint: ``q`` first, then the random ones; image: random replace ``v``) (joint goals drawn inside the joint limits shrunk by ``margin``,
-    image goals as the images of such joint configurations, so every goal is reachable)."""
+    reachable goals of ``kind`` (joint: ``q`` first, then the random ones; image: random replace ``v``).
+
+    Random joint goals are drawn inside the joint limits shrunk by ``max(margin, margin_fraction *
+    range)`` per joint; random image goals are the images of such joint configurations, so every
+    goal is reachable. A joint goal without ``q`` is the robot's home goal (``reach.home_goal``:
+    the home posture plus ``+-0.1`` rad alternating over the joints, inside the shrunk limits; the
+    paper's ``[0.1, -0.1]`` on the default arm); an image goal without ``v`` and ``n_random = 0``
+    is the home goal's image."""
     kind: str = "joint"                      # joint | image
-    q: Optional[List[float]] = None
-    v: Optional[List[float]] = None
+    q: Optional[List[float]] = None          # null = the home goal
+    v: Optional[List[float]] = None          # null = the home goal's image (when n_random = 0)
     n_random: int = 0                        # > 0: that many random goals instead of q / v
-    margin: float = 0.2                      # rad inside the joint limits for random goals
+    margin: float = 0.0                      # rad inside the joint limits for random goals ...
+    margin_fraction: float = 0.1             # ... or this fraction of each joint's range, the larger
     tolerance: Optional[float] = None        # success radius; null = 0.01 rad / 2 px
 
     def check(self, prefix: str) -> None:
         one_of(prefix, "kind", self.kind, ("joint", "image"))
         ge(prefix, "n_random", self.n_random, 0)
         ge0(prefix, "margin", self.margin)
+        ge0(prefix, "margin_fraction", self.margin_fraction)
+        if self.margin_fraction >= 0.5:
+            raise ConfigError(f"{prefix}margin_fraction: must be < 0.5 (of each joint's range), "
+                              f"got {self.margin_fraction}")
         if self.tolerance is not None:
             gt0(prefix, "tolerance", self.tolerance)
-        if self.n_random == 0:
-            if self.kind == "joint" and self.q is None:
-                raise ConfigError(f"{prefix}q: a joint goal needs q (or n_random > 0)")
-            if self.kind == "image" and self.v is None:
-                raise ConfigError(f"{prefix}v: an image goal needs v (or n_random > 0)")
+        if self.kind == "joint" and self.v is not None:
+            raise ConfigError(f"{prefix}v: set for a joint goal (goal.kind=joint); use goal.kind=image or drop it")
+        if self.kind == "image" and self.q is not None:
+            raise ConfigError(f"{prefix}q: set for an image goal (goal.kind=image); use goal.kind=joint or drop it")
+        if self.kind == "image" and self.n_random and self.v is not None:
+            raise ConfigError(f"{prefix}v: random image goals (n_random > 0) replace v; drop one of them")
         length(prefix, "v", self.v, 2)
         if self.q is not None and len(self.q) == 0:
             raise ConfigError(f"{prefix}q: must not be empty")
@@ -410,8 +538,8 @@ def check_readout(prefix: str, online: OnlineLearning, h_kind: str) -> None:
 class ReachConfig(RunConfig):
     """Paper Fig. 6: active inference reaching a joint or image goal."""
     duration: float = 5.0
-    goal: GoalConfig = field(default_factory=lambda: GoalConfig(q=[0.1, -0.1]))
-    q0: Optional[List[float]] = None         # start configuration; null = zeros
+    goal: GoalConfig = field(default_factory=GoalConfig)
+    q0: Optional[List[float]] = None         # start configuration; null = the home posture (reach.home_posture)
     learn_online: bool = False               # keep learning h from the agent's own stream
     online: OnlineLearning = field(default_factory=OnlineLearning)
     agent: AgentConfig = field(default_factory=AgentConfig)
@@ -433,7 +561,8 @@ class AdaptConfig(RunConfig):
     attach_at: float = 10.0                  # s: payload attached
     payload: PayloadConfig = field(default_factory=lambda: PayloadConfig(mass=0.5))
     goal_period: float = 2.5                 # s per random joint goal
-    goal_margin: float = 0.3
+    goal_margin: float = 0.3                 # rad inside the joint limits for the random goals ...
+    goal_margin_fraction: float = 0.1        # ... or this fraction of each joint's range, the larger
     tolerance: float = 0.01
     recovery_factor: float = 1.5
     agent: AgentConfig = field(default_factory=AgentConfig)
@@ -449,6 +578,8 @@ class AdaptConfig(RunConfig):
         gt0(prefix, "tolerance", self.tolerance)
         ge(prefix, "recovery_factor", self.recovery_factor, 1.0)
         ge0(prefix, "goal_margin", self.goal_margin)
+        if not 0 <= self.goal_margin_fraction < 0.5:
+            raise ConfigError(f"{prefix}goal_margin_fraction: must be in [0, 0.5), got {self.goal_margin_fraction}")
         if not 0 < self.attach_at < self.duration:
             raise ConfigError(f"{prefix}attach_at: must be in (0, duration={self.duration}), got {self.attach_at}")
         if self.payload.mass <= 0:
@@ -465,7 +596,7 @@ class PaperConfig(RunConfig):
     perceive_duration: float = 2.0
     perceive_n_iter: int = 4                 # belief sub-steps per sample in the perceive stage
     reach_duration: float = 5.0
-    reach_goal: List[float] = field(default_factory=lambda: [0.1, -0.1])
+    reach_goal: Optional[List[float]] = None  # Fig. 6 goal of arm 0; null = the home goal ([0.1, -0.1] on the default arm)
     n_random_goals: int = 10
     image_goals: int = 5
     reach_learn_online: bool = True          # reach stages keep learning h (ReachConfig.learn_online)

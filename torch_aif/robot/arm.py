@@ -31,9 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-import pytorch_kinematics as pk
-
-from .urdf import URDFError, extract_chain, parse_urdf
+from .urdf import URDFError, build_pk_chain, parse_urdf, resolve_chain
 
 __all__ = ["Arm"]
 
@@ -120,15 +118,21 @@ class Arm(nn.Module):
         velocity_limit (n,): from ``<limit velocity=...>`` (``inf`` if absent).
         damping (n,): viscous damping ``beta`` from ``<dynamics damping=...>``.
         gravity (3,): gravity acceleration in the world frame; change with :meth:`set_gravity`.
+        locked_joints (dict[str, float]): every URDF joint made fixed (given ``locked_joints=``
+            and the moving joints beyond ``ee_link``), with the position used (rad or m).
     """
 
-    def __init__(self, urdf_source, ee_link: str | None = None, dtype=torch.float64, device="cpu",
-                 gravity=(0.0, 0.0, -9.81)):
+    def __init__(self, urdf_source, ee_link: str | None = None, locked_joints: dict | None = None,
+                 dtype=torch.float64, device="cpu", gravity=(0.0, 0.0, -9.81)):
         super().__init__()
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
             raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
+        if locked_joints is not None and not hasattr(locked_joints, "items"):
+            raise TypeError("locked_joints must be a mapping joint name -> value, got "
+                            f"{type(locked_joints).__name__}")
         model = parse_urdf(urdf_source)
-        chain = extract_chain(model, ee_link)
+        chain = resolve_chain(model, ee_link, locked_joints)
+        self.locked_joints = dict(model.locked)
         self.source = model.source
         self.robot_name = model.name
         self.ee_link = chain.ee_link
@@ -138,11 +142,7 @@ class Arm(nn.Module):
         self.n_dof = len(chain.joints)
 
         # pytorch-kinematics chain of the whole tree (camera and tool frames included).
-        try:
-            pk_chain = pk.build_chain_from_urdf(model.to_xml_string())
-        except Exception as e:  # pragma: no cover - our own parse validated the file already
-            raise URDFError(f"{model.source}: pytorch-kinematics could not build the chain: {e}") from e
-        pk_chain = pk_chain.to(dtype=dtype, device=device)
+        pk_chain = build_pk_chain(model).to(dtype=dtype, device=device)
         pk_names = pk_chain.get_joint_parameter_names()
         if sorted(pk_names) != sorted(self.joint_names):  # pragma: no cover - defensive
             raise URDFError(f"{model.source}: pytorch-kinematics joints {pk_names} differ from "
@@ -216,21 +216,33 @@ class Arm(nn.Module):
 
     # ------------------------------------------------------------------ construction / config
     @classmethod
-    def from_urdf(cls, path, ee_link: str | None = None, dtype=torch.float64, device="cpu",
-                  gravity=(0.0, 0.0, -9.81)) -> "Arm":
+    def from_urdf(cls, path, ee_link: str | None = None, locked_joints: dict | None = None,
+                  dtype=torch.float64, device="cpu", gravity=(0.0, 0.0, -9.81)) -> "Arm":
         """Build an arm from a URDF file path (or XML string).
 
         Args:
             path: ``.urdf`` file (or XML text).
-            ee_link: end-effector link; default: the last link of the chain.
+            ee_link: end-effector link; default: the last link of the serial part of the tree,
+                or the first link where several branches hold moving joints (the Panda's
+                ``panda_hand``), see :func:`torch_aif.robot.urdf.default_ee_link`.
+            locked_joints: joint name -> position (rad or m) at which the joint is made fixed
+                (its links are lumped into the body it is fixed to). Moving joints beyond
+                ``ee_link`` (fingers, tools) are locked anyway, at ``clamp(0, lower, upper)``.
+                ``arm.locked_joints`` holds every lock with the value used.
             dtype, device: of every buffer and of all results.
             gravity: (3,) gravity acceleration in the world (root-link) frame.
 
+        Warns:
+            URDFWarning: at most one per file for zero limits read as "no limit", and one for
+            attributes / tags the kinematics parser ignores (nothing is printed).
+
         Raises:
             FileNotFoundError: missing file. URDFError (a ValueError): malformed XML, unsupported
-            joint type, branching tree, massless moving subtree, ... (message names the culprit).
+            joint type, branching tree, massless moving subtree, a bad lock (unknown or fixed
+            joint, value out of range), ... (the message names the culprit).
         """
-        return cls(path, ee_link=ee_link, dtype=dtype, device=device, gravity=gravity)
+        return cls(path, ee_link=ee_link, locked_joints=locked_joints, dtype=dtype, device=device,
+                   gravity=gravity)
 
     def _apply(self, fn, recurse=True):
         # nn.Module.to/.double()/.cuda() move buffers; the pk chain is not a Module, move it too.
