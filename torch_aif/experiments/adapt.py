@@ -48,6 +48,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
     run = Run(cfg, "adapt", run_dir=run_dir)
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
+    run.save_body(arm, camera)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     n, dt = arm.n_dof, cfg.sim.dt
     online = OnlineH(h, dt, cfg.online.sample_period, cfg.online.update_period, arm.q_lower, arm.q_upper,

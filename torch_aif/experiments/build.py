@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 
 import torch
 
@@ -21,6 +22,9 @@ def torch_dtype(name: str) -> torch.dtype:
 def _msg(e: Exception) -> str:
     s = str(e).strip()
     return s.splitlines()[0] if s else type(e).__name__
+
+
+_PRINTED: set = set()
 
 
 def build_arm(robot, dtype=torch.float64, device="cpu", prefix: str = "robot."):
@@ -77,9 +81,12 @@ def build_arm(robot, dtype=torch.float64, device="cpu", prefix: str = "robot."):
                                        n_samples=int(cam.samples))
             eye = ", ".join(f"{x:.3f}" for x in info["eye"])
             tgt = ", ".join(f"{x:.3f}" for x in info["target"])
-            print(f"{cp.rstrip('.')}: auto camera at [{eye}] looking at [{tgt}] (fx {camera.fx:g}, "
-                  f"{W}x{H}, fills {info['fill']:.2f} of the image, "
-                  f"{100 * info['visible_fraction']:.1f} % of {info['n_samples']} workspace samples visible)")
+            line = (f"{cp.rstrip('.')}: auto camera at [{eye}] looking at [{tgt}] (fx {camera.fx:g}, "
+                    f"{W}x{H}, fills {info['fill']:.2f} of the image, "
+                    f"{100 * info['visible_fraction']:.1f} % of {info['n_samples']} workspace samples visible)")
+            if line not in _PRINTED:  # once per process (a paper run builds the arm per stage)
+                _PRINTED.add(line)
+                print(line, file=sys.stderr)
         else:
             fx = 500.0 if cam.fx is None else float(cam.fx)
             fy = fx if cam.fy is None else float(cam.fy)

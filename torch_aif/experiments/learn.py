@@ -170,6 +170,7 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
     s = cfg.learn
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
+    run.save_body(arm, camera)
     n = arm.n_dof
     g_v = build_predictor(cfg.g_v, "g_v", arm, camera, dtype, cfg.device, cfg.seed)
     h = build_predictor(cfg.h, "h", arm, camera, dtype, cfg.device, cfg.seed)

@@ -46,6 +46,7 @@ def run_perceive(cfg, run_dir=None) -> dict:
     run = Run(cfg, "perceive", run_dir=run_dir)
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
+    run.save_body(arm, camera)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     n, B, dt = arm.n_dof, cfg.batch, cfg.sim.dt
     sim = build_sim(cfg.sim, arm, camera, (B,), cfg.seed)

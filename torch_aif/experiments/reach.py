@@ -112,6 +112,7 @@ def run_reach(cfg, run_dir=None) -> dict:
     run = Run(cfg, "reach", run_dir=run_dir)
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
+    run.save_body(arm, camera)
     kind, q_star, v_star = make_goals(cfg, arm, camera)      # config errors before any learning
     if cfg.q0 is not None and len(cfg.q0) != arm.n_dof:
         raise ConfigError(f"q0: must have {arm.n_dof} values (one per joint), got {len(cfg.q0)}")

@@ -191,6 +191,24 @@ class Run:
         if self.writer is not None:
             self.writer.flush()
 
+    def save_body(self, arm, camera, **extra) -> dict:
+        """Write ``body.json``: the robot as loaded (URDF, joints, locked joints, limits) and the
+        camera (``camera_summary``: intrinsics, pose, how it was placed), plus ``extra`` entries
+        (e.g. the scaled defaults). Returns what was written."""
+        from torch_aif.robot import camera_summary
+
+        def lst(t):
+            return [float(x) for x in t.detach().cpu().double()]
+
+        body = {"urdf": arm.source, "robot_name": arm.robot_name, "n_dof": arm.n_dof,
+                "joint_names": list(arm.joint_names), "ee_link": arm.ee_link,
+                "locked_joints": {k: float(v) for k, v in getattr(arm, "locked_joints", {}).items()},
+                "q_lower": lst(arm.q_lower), "q_upper": lst(arm.q_upper),
+                "effort_limit": lst(arm.effort_limit), "damping": lst(arm.damping),
+                "camera": camera_summary(camera) if camera is not None else None, **extra}
+        write_json(self.dir / "body.json", body)
+        return body
+
     # -------------------------------------------------------------- tensorboard
     def open_writer(self, start_step: int = 0) -> None:
         """Open the tensorboard writer; events past ``start_step`` (from a killed run) are purged."""

@@ -1,0 +1,110 @@
+"""``explore``: the paper's Fig. 3, one arm driven by the Matsuoka oscillator.
+
+    python train/explore.py [--config configs/explore.yaml] [key=value ...]
+
+Drives one arm with :class:`torch_aif.sim.MatsuokaOscillator` torques for ``duration`` s of
+simulated time and writes, into ``<out_dir>/explore/<name>/`` (``name`` empty = UTC timestamp):
+
+    config.yaml             the resolved config
+    fig3_exploration.png    end-effector path in 3-D and in the image
+    metrics.json            joint-space coverage, time near the joint limits, wall time, steps/s
+    trajectory.npz          t, q, qd, tau (T, n), p_ee (T, 3), v (T, 2), visible (T,)
+    tb/                     tensorboard: scalars q/<joint>, qd/<joint>, tau/<joint>, coverage, the figure
+
+The simulator runs without the camera; the image path is the projection of the recorded
+end-effector path afterwards (one batched call instead of one per step).
+A config error prints one line naming the key and exits with code 2.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from datetime import datetime, timezone
+
+import torch
+
+from .config import ConfigError
+from .schemas_explore import ExploreConfig
+
+
+def run_explore(cfg: ExploreConfig) -> dict:
+    """Run the exploration described by ``cfg``; return the metrics (also in metrics.json)."""
+    from .build import build_arm, build_oscillator, camera_size, torch_dtype
+    from .figures import fig3_exploration
+    from .runs import Run, progress
+    from torch_aif.sim import SensorNoise, Simulator, joint_coverage
+
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    if not cfg.name:
+        cfg = dataclasses.replace(cfg, name=datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S"))
+    dtype = torch_dtype(cfg.dtype)
+    arm, camera = build_arm(cfg.robot, dtype, cfg.device)
+    n = arm.n_dof
+    s = cfg.sim
+    try:
+        sim = Simulator(arm, None, batch_shape=(), dt=float(s.dt), integrator=s.integrator,
+                        noise=SensorNoise(q=float(s.noise.q), qd=float(s.noise.qd)),
+                        joint_limits=s.joint_limits, seed=int(cfg.seed if s.seed is None else s.seed),
+                        true_acceleration=False)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"sim: {str(e).splitlines()[0]}") from None
+    osc = build_oscillator(cfg.oscillator, n, (), s.dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
+    run_ = Run(cfg, "explore")
+    run_.save_body(arm, camera)
+    steps = max(1, round(cfg.duration / s.dt))
+
+    # ---- simulate: one oscillator step and one simulator step per dt
+    Q = arm.q_lower.new_empty(steps + 1, n)
+    QD, TAU = torch.empty_like(Q), torch.zeros_like(Q)
+    obs = sim.reset()
+    Q[0], QD[0] = obs.q_true, obs.qd_true
+    bar = progress(steps, cfg.progress, "explore")
+    t0, c0 = time.perf_counter(), time.process_time()
+    with torch.no_grad():
+        for k in range(1, steps + 1):
+            tau = osc.step(obs.q, obs.qd) if osc.feedback else osc.step()   # encoders only
+            obs = sim.step(tau)
+            Q[k], QD[k], TAU[k] = obs.q_true, obs.qd_true, obs.tau
+            if k % 1000 == 0:
+                bar.update(1000)
+    sim_wall, sim_cpu = time.perf_counter() - t0, time.process_time() - c0
+    bar.close()
+
+    # ---- the end-effector path, in the world and in the image (batched over time)
+    with torch.no_grad():
+        p_ee = arm.forward_kinematics(Q)                      # (T, 3)
+        v, visible = camera.ee_pixels(arm, Q)                 # (T, 2), (T,)
+    t = torch.arange(steps + 1, dtype=torch.float64) * s.dt
+    cov = joint_coverage(Q, arm.q_lower, arm.q_upper, bins=cfg.coverage_bins, margin=cfg.limit_margin)
+    metrics = {
+        "steps": steps, "sim_time_s": steps * s.dt, "sim_wall_s": sim_wall, "steps_per_s": steps / sim_wall,
+        "sim_cpu_s": sim_cpu,  # process CPU time: wall time inflates when other jobs share the cores
+        "visible_fraction": float(visible.double().mean()),
+        "tau_rms": (TAU[1:] ** 2).mean(0).sqrt().tolist(), "tau_max": TAU.abs().max(0).values.tolist(),
+        "q_min": Q.min(0).values.tolist(), "q_max": Q.max(0).values.tolist(),
+        **cov,
+    }
+
+    # ---- outputs: figure, tensorboard, metrics, trajectory
+    run_.open_writer()
+    if run_.writer is not None:
+        every = max(1, round(cfg.log_period / s.dt))
+        for k in range(0, steps + 1, every):
+            for j, name in enumerate(arm.joint_names):
+                run_.writer.add_scalar(f"q/{name}", float(Q[k, j]), k)
+                run_.writer.add_scalar(f"qd/{name}", float(QD[k, j]), k)
+                run_.writer.add_scalar(f"tau/{name}", float(TAU[k, j]), k)
+        run_.scalars(steps, {"coverage/grid_fraction": cov["grid_fraction"],
+                             "coverage/near_limit_fraction": cov["near_limit_fraction"],
+                             "coverage/visible_fraction": metrics["visible_fraction"]})
+    width, height = camera_size(camera)
+    fig = fig3_exploration(p_ee, v, visible, width, height,
+                           title=f"Fig. 3: Matsuoka exploration, {steps * s.dt:g} s "
+                                 f"(joint grid {100 * cov['grid_fraction']:.0f}% visited, "
+                                 f"{100 * cov['near_limit_fraction']:.1f}% of the time within "
+                                 f"{cfg.limit_margin:g} rad of a limit)")
+    run_.figure("fig3/exploration", fig, steps, png="fig3_exploration.png")
+    metrics = run_.finish(metrics, trajectory=dict(t=t, q=Q, qd=QD, tau=TAU, p_ee=p_ee, v=v, visible=visible))
+    metrics["run_dir"] = str(run_.dir)
+    return metrics
