@@ -254,3 +254,39 @@ def test_zoo_robot_groups(robot, n_dof):
         warnings.simplefilter("ignore")
         arm, cam = build_arm(cfg.robot)
     assert arm.n_dof == n_dof and cam.placement["mode"] == "auto" and cam.placement["visible_fraction"] == 1.0
+
+
+# ---------------------------------------------------------------- one-line errors (issue 14)
+def test_yaml_syntax_error_is_one_line_exit_2(tmp_path, capsys):
+    import shutil
+    from torch_aif.experiments import cli
+    from torch_aif.experiments.reach import run_reach
+    cdir = tmp_path / "configs"
+    shutil.copytree(ROOT / "configs", cdir)
+    with open(cdir / "reach.yaml", "a") as fh:
+        fh.write("oops: [\n")
+    assert cli.main("reach", run_reach, [f"--config-dir={cdir}", f"out_dir={tmp_path}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "reach.yaml:" in err and "YAML syntax error" in err, err
+
+
+def test_explore_yaml_syntax_error_is_one_line_exit_2(tmp_path, capsys):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("train_explore_yaml", ROOT / "train" / "explore.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: [unclosed\n")
+    assert mod.main(["--config", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith(f"error: {bad}:") and "YAML syntax error" in err, err
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a CPU-only torch")
+def test_cuda_device_on_cpu_torch_is_one_line_exit_2(tmp_path, capsys):
+    from torch_aif.experiments import cli
+    from torch_aif.experiments.reach import run_reach
+    assert cli.main("reach", run_reach, ["device=cuda", f"out_dir={tmp_path}", "predictor=analytic"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("error: device: 'cuda' asked for, but this torch "
+                   f"({__import__('torch').__version__}) sees no CUDA device; use device=cpu"), err

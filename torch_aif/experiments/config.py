@@ -27,6 +27,29 @@ def _one_line(e: Exception) -> str:
     return f"{full_key}: {head}" if full_key else head
 
 
+def _yaml_error(path, e: Exception) -> ConfigError:
+    """A YAML syntax error as one line: ``<file>:<line>:<column>: <problem>``."""
+    mark = getattr(e, "problem_mark", None)
+    where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+    what = getattr(e, "problem", None) or str(e).strip().splitlines()[0]
+    return ConfigError(f"{where}: YAML syntax error: {what}")
+
+
+def _read_yaml(path) -> Any:
+    try:
+        with open(path) as fh:
+            return yaml.safe_load(fh) or {}
+    except yaml.YAMLError as e:
+        raise _yaml_error(path, e) from None
+
+
+def check_config_dir_yaml(cdir: Path) -> None:
+    """Parse every YAML file of a config directory once, so that a syntax error is one line
+    naming the file (Hydra would raise it deep inside composition)."""
+    for p in sorted(Path(cdir).rglob("*.yaml")):
+        _read_yaml(p)
+
+
 def validate(cfg: Any, prefix: str = "") -> None:
     """Recursively call ``validate(prefix)`` on every dataclass node that defines one."""
     if not dataclasses.is_dataclass(cfg):
@@ -51,8 +74,7 @@ def load_config(schema_cls, path: str | Path | None = None, overrides: Sequence[
             path = Path(path)
             if not path.is_file():
                 raise ConfigError(f"config file not found: {path}")
-            with open(path) as fh:
-                data = yaml.safe_load(fh) or {}
+            data = _read_yaml(path)
             if not isinstance(data, dict):
                 raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
             layers.append(OmegaConf.create(data))
@@ -163,6 +185,7 @@ def compose(config_name: str, overrides: Sequence[str] = (), config_dir: str | P
     for o in overrides:
         if "=" not in o:
             raise ConfigError(f"override {o!r} is not of the form key=value")
+    check_config_dir_yaml(cdir)
     try:
         with initialize_config_dir(config_dir=str(cdir), version_base="1.3"):
             dcfg = hydra_compose(config_name=config_name, overrides=list(overrides))

@@ -109,13 +109,13 @@ def make_goals(cfg, arm, camera):
 
 
 def run_reach(cfg, run_dir=None) -> dict:
-    run = Run(cfg, "reach", run_dir=run_dir)
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
-    run.save_body(arm, camera)
     kind, q_star, v_star = make_goals(cfg, arm, camera)      # config errors before any learning
     if cfg.q0 is not None and len(cfg.q0) != arm.n_dof:
         raise ConfigError(f"q0: must have {arm.n_dof} values (one per joint), got {len(cfg.q0)}")
+    run = Run(cfg, "reach", run_dir=run_dir)                 # after the config checks that need the robot
+    run.save_body(arm, camera)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     dt = cfg.sim.dt
     B = (q_star if q_star is not None else v_star).shape[0]

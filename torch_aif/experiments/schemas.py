@@ -65,6 +65,24 @@ def length(prefix: str, name: str, v, n: int) -> None:
         raise ConfigError(f"{prefix}{name}: must have {n} values, got {len(v)} ({list(v)})")
 
 
+def check_device(prefix: str, device: str) -> None:
+    """``cpu`` or ``cuda[:k]`` of a CUDA device this torch can use (one line otherwise)."""
+    import re
+    if device == "cpu":
+        return
+    m = re.fullmatch(r"cuda(?::(\d+))?", str(device))
+    if m is None:
+        raise ConfigError(f"{prefix}device: must be cpu or cuda[:k], got {device!r}")
+    import torch
+    if not torch.cuda.is_available():
+        raise ConfigError(f"{prefix}device: {device!r} asked for, but this torch ({torch.__version__}) "
+                          "sees no CUDA device; use device=cpu")
+    k = int(m.group(1) or 0)
+    if k >= torch.cuda.device_count():
+        raise ConfigError(f"{prefix}device: {device!r} asked for, but only {torch.cuda.device_count()} "
+                          "CUDA device(s) are visible")
+
+
 def check_kwargs(prefix: str, fn, kwargs: Dict[str, Any], skip=()) -> None:
     """Options that are passed as ``fn(**kwargs)``: every name must be a parameter of ``fn``.
 
@@ -394,8 +412,7 @@ class RunConfig:
                         f"(it branches on tensor values); use agent_backend=dynamo or eager")
         gt0(prefix, "checkpoint_period", self.checkpoint_period)
         gt0(prefix, "log_period", self.log_period)
-        if not (self.device == "cpu" or self.device.startswith("cuda")):
-            raise ConfigError(f"{prefix}device: must be cpu or cuda[:k], got {self.device!r}")
+        check_device(prefix, self.device)
 
 
 @dataclass

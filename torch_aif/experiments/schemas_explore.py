@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .config import ConfigError
-from .schemas import DTYPES, OscillatorConfig, RobotConfig, SimConfig, ge, gt0, one_of
+from .schemas import DTYPES, check_device, OscillatorConfig, RobotConfig, SimConfig, ge, gt0, one_of
 
 
 @dataclass
@@ -35,8 +35,7 @@ class ExploreConfig:
         if "/" in self.name or self.name in (".", ".."):
             raise ConfigError(f"{prefix}name: must be a directory name (or empty), got {self.name!r}")
         one_of(prefix, "dtype", self.dtype, DTYPES)
-        if not (self.device == "cpu" or self.device.startswith("cuda")):
-            raise ConfigError(f"{prefix}device: must be cpu or cuda[:k], got {self.device!r}")
+        check_device(prefix, self.device)
         ge(prefix, "threads", self.threads, 0)
         gt0(prefix, "duration", self.duration)
         gt0(prefix, "log_period", self.log_period)
