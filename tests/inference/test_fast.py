@@ -400,3 +400,15 @@ def test_precision_switch_and_thread_count_reach_the_graph():
     assert len(fast._graphs) == 3
     _one_thread(_steps_match, eager, fast, obs[3:])
     assert len(fast._graphs) == 3                # back to one thread: the first graphs again
+
+
+def test_non_finite_efference_copy_is_dropped_like_eager():
+    eager, fast = _pair64((3,))
+    obs_list = _observations((3,), torch.float64, 6)
+    for o in obs_list:
+        tau = eager.action.clone()
+        tau[0, 1] = float("nan")
+        a_e = eager.step(o, applied_action=tau)
+        a_f = fast.step(o, applied_action=tau)
+        assert torch.allclose(a_e, a_f, rtol=1e-10, atol=1e-10)
+    assert torch.equal(fast.diverged, eager.diverged) and not eager.diverged[0]

@@ -119,6 +119,28 @@ def test_perception_only_uses_the_applied_torque():
     assert torch.equal(a, tau)
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_efference_copy_is_dropped(bad):
+    # a glitching torque reading must not poison F: the joint's efference copy falls back to the
+    # agent's own last action, as a non-finite sensor value is dropped
+    ref, g_v, _ = make_agent((3,))
+    agent, _, _ = make_agent((3,))
+    q = 0.1 * torch.ones(3, 2, dtype=DT)
+    for ag in (ref, agent):
+        ag.reset(q)
+        ag.set_goal(q_star=torch.tensor([0.2, -0.1], dtype=DT))
+    obs = obs_for(q, torch.zeros_like(q), g_v)
+    for _ in range(3):
+        ref.step(obs)
+    for _ in range(3):
+        tau = agent.action.clone()
+        tau[1, 0] = bad                         # arm 1, joint 0 glitches; the rest is the own action
+        agent.step(obs, applied_action=tau)
+    assert not agent.diverged.any() and torch.isfinite(agent.free_energy["total"]).all()
+    assert torch.allclose(agent.action, ref.action, rtol=0, atol=1e-12)
+    assert torch.allclose(agent.belief.mu, ref.belief.mu, rtol=0, atol=1e-12)
+
+
 def test_saturation_anti_windup():
     lim = torch.tensor([1.0, 2.0], dtype=DT)
     a = saturate(torch.tensor([[5.0, -5.0], [0.5, -1.0]], dtype=DT), lim)

@@ -171,8 +171,10 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
     3. Divergence flags; flagged elements keep their previous state.
 
     ``F``/``terms`` are the free energy of the belief before its (last) update against ``sample``.
+    A non-finite entry of ``applied`` (a glitching torque sensor) is dropped the way a
+    non-finite sensor value is: that joint's efference copy is the agent's own last action.
     """
-    a_eff = state.a if applied is None else applied
+    a_eff = state.a if applied is None else torch.where(torch.isfinite(applied), applied, state.a)
     belief, F, terms = belief_update(
         Belief(state.mu, state.mu1, state.mu2), a_eff, sample, g_v, h, prec,
         (cfg.k0, cfg.k1, cfg.k2), cfg.dt, cfg.n_iter, goals, cfg.jvp, scheme=cfg.scheme)
