@@ -1,4 +1,4 @@
-# train/explore.py: the paper's Fig. 3, the default arm driven by the Matsuoka oscillator.
+# train/explore.py: the paper's Fig. 3, an arm (default: the default arm) driven by the Matsuoka oscillator.
 # Schema: torch_aif/experiments/schemas_explore.py (ExploreConfig). Override with key=value.
 name: ""              # run directory runs/explore/<name>; "" = UTC timestamp
 out_dir: runs
@@ -25,12 +25,6 @@ sim:
   seed: null
 oscillator:
   seed_offset: 0
-  options:            # = torch_aif.sim.DEFAULT_ARM_EXPLORATION (tuned for the default arm)
-    gain: [12.0, 4.5]          # N m per unit of (y1 - y2)
-    bias: [-4.5, 0.0]          # N m feed-forward (shoulder held near horizontal on average)
-    kp: [6.0, 2.0]             # N m / rad, encoder-only spring about center (keeps off the stops)
-    kd: [0.5, 0.2]             # N m s / rad
-    mod_depth: 0.5             # slow amplitude modulation of u
-    mod_period: [13.0, 17.0]   # s
-    bias_mod: [1.5, 0.5]       # N m slow offset modulation
-    bias_mod_period: [23.0, 29.0]
+  scaled: true        # torch_aif.sim.scaled_exploration(arm): sized from the body, any arm
+  options: {}         # overrides of the scaled options (oscillator.scaled=false + the options of
+                      # configs/oscillator/default_arm.yaml give the old hand-tuned default-arm run)

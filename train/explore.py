@@ -44,7 +44,7 @@ def main(argv=None) -> int:
         return 2
     d = Path(metrics["run_dir"])
     print(f"explored {metrics['sim_time_s']:g} s simulated in {metrics['sim_wall_s']:.1f} s wall "
-          f"({metrics['steps_per_s']:.0f} steps/s, {metrics['sim_cpu_s']:.1f} s CPU); joint grid {100 * metrics['grid_fraction']:.0f}% visited, "
+          f"({metrics['steps_per_s']:.0f} steps/s, {metrics['sim_cpu_s']:.1f} s CPU); joint-pair grids {100 * metrics['window_pair_grid_fraction']:.0f}% visited, "
           f"{100 * metrics['near_limit_fraction']:.1f}% of the time near a limit, "
           f"{100 * metrics['visible_fraction']:.0f}% visible")
     for what, path in (("run dir", d), ("config", d / "config.yaml"), ("figure", d / "fig3_exploration.png"),

@@ -1,13 +1,7 @@
-# MatsuokaOscillator options for the default arm (= torch_aif.sim.DEFAULT_ARM_EXPLORATION, as in
-# configs/explore.yaml): feed-forward bias, an encoder-only spring kp/kd that keeps the joints
-# off their stops, slow amplitude and offset modulation.
+# MatsuokaOscillator options sized from the body (torch_aif.sim.scaled_exploration: joint ranges,
+# effort limits, mass matrix and gravity torques over the ranges), the same rule for every arm.
+# Keys given under options override the scaled ones (per-joint lists need one value per joint).
+# The hand-tuned options of the default arm (issues 2-9) are oscillator=default_arm.
 seed_offset: 0
-options:
-  gain: [12.0, 4.5]
-  bias: [-4.5, 0.0]
-  kp: [6.0, 2.0]
-  kd: [0.5, 0.2]
-  mod_depth: 0.5
-  mod_period: [13.0, 17.0]
-  bias_mod: [1.5, 0.5]
-  bias_mod_period: [23.0, 29.0]
+scaled: true
+options: {}

@@ -1,3 +1,4 @@
-# The oscillator's own defaults (no joint feedback); for another robot, start here.
+# The oscillator's own defaults (no joint feedback, not sized to the body).
 seed_offset: 0
+scaled: false
 options: {}

@@ -194,15 +194,21 @@ def test_default_camera_mode_is_the_urdf_camera():
 
 def test_urdf_without_camera_frame_builds_an_auto_camera(capsys):
     import json
+    from torch_aif.experiments import build
     from torch_aif.robot import camera_summary, workspace_visibility
+    build._PRINTED.clear()          # the placement line is printed once per process
     arm, cam = _build([f"robot.urdf={GENERAL_URDF}"])
     assert arm.n_dof == 4 and cam.frame_name is None
     assert cam.placement["mode"] == "auto" and cam.placement["config_mode"] == "default"
     assert (cam.width, cam.height, cam.fx, cam.fy) == (640, 480, 640.0, 640.0)
     assert cam.placement["visible_fraction"] == 1.0 and 0.5 <= cam.placement["fill"] <= 0.95
     assert workspace_visibility(arm, cam, 1000, seed=99) >= 0.99
-    out = capsys.readouterr().out.strip().splitlines()
-    assert len(out) == 1 and out[0].startswith("robot.camera: auto camera at [") and "looking at" in out[0]
+    cap = capsys.readouterr()
+    out = cap.err.strip().splitlines()
+    assert cap.out == "" and len(out) == 1 and out[0].startswith("robot.camera: auto camera at [") \
+        and "looking at" in out[0]
+    _build([f"robot.urdf={GENERAL_URDF}"])
+    assert capsys.readouterr().err == ""                 # not again for the same placement
     s = json.loads(json.dumps(camera_summary(cam)))
     assert s["placement"]["mode"] == "auto" and len(s["placement"]["eye"]) == 3
     # options reach auto_camera

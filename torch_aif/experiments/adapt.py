@@ -23,7 +23,7 @@ import time
 import torch
 
 from . import figures
-from .build import agent_state, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
+from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
 from .learn import OnlineH, enable_readout, make_change_detector, obtain_models
 from .perceive import _Obs, _obs_dict, free_energy_scalars
 from .reach import home_posture, random_joint_goals
@@ -48,7 +48,6 @@ def run_adapt(cfg, run_dir=None) -> dict:
     run = Run(cfg, "adapt", run_dir=run_dir)
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
-    run.save_body(arm, camera)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     n, dt = arm.n_dof, cfg.sim.dt
     online = OnlineH(h, dt, cfg.online.sample_period, cfg.online.update_period, arm.q_lower, arm.q_upper,
@@ -57,7 +56,9 @@ def run_adapt(cfg, run_dir=None) -> dict:
     enable_readout(h, cfg.online)
     sim = build_sim(cfg.sim, arm, camera, (1,), cfg.seed)
     obs = sim.reset(q0=home_posture(arm, cfg.goal_margin_fraction))
-    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend,
+                        camera=camera, scale=cfg.scale_to_body)
+    run.save_body(arm, camera, **body_extras(agent))
     agent.reset(obs.q.clone())
     n_goals = max(1, math.ceil(cfg.duration / cfg.goal_period))
     goals = random_joint_goals(arm, n_goals, cfg.goal_margin, torch.Generator().manual_seed(cfg.seed + 99),

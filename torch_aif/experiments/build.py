@@ -140,13 +140,28 @@ def build_sim(sim_cfg, arm, camera, batch_shape, seed: int, prefix: str = "sim."
         raise ConfigError(f"{prefix.rstrip('.')}: {_msg(e)}") from None
 
 
-def build_oscillator(osc_cfg, n: int, batch_shape, dt: float, seed: int, dtype, device="cpu",
+def oscillator_options(osc_cfg, arm) -> dict:
+    """The oscillator's options: ``torch_aif.sim.scaled_exploration(arm)`` (the rule that sizes
+    it from the body) when ``osc_cfg.scaled``, overlaid by ``osc_cfg.options`` (a given option
+    wins; per-joint lists must then have ``n`` values)."""
+    opts = {}
+    if getattr(osc_cfg, "scaled", False):
+        from torch_aif.sim import scaled_exploration
+        opts = {k: (list(v) if isinstance(v, (list, tuple)) else v)
+                for k, v in scaled_exploration(arm).items()}
+    opts.update(dict(osc_cfg.options))
+    return opts
+
+
+def build_oscillator(osc_cfg, arm, batch_shape, dt: float, seed: int, dtype, device="cpu",
                      prefix: str = "learn.oscillator."):
+    """A :class:`MatsuokaOscillator` for ``arm`` with :func:`oscillator_options`."""
     from torch_aif.sim import MatsuokaOscillator
     try:
-        return MatsuokaOscillator(n, batch_shape=tuple(batch_shape), dt=float(dt),
+        opts = oscillator_options(osc_cfg, arm)
+        return MatsuokaOscillator(arm.n_dof, batch_shape=tuple(batch_shape), dt=float(dt),
                                   seed=int(seed) + int(osc_cfg.seed_offset), dtype=dtype, device=device,
-                                  **dict(osc_cfg.options))
+                                  **opts)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{prefix}options: {_msg(e)}") from None
 
@@ -171,9 +186,20 @@ def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: in
     return p.to(dtype=dtype, device=device)
 
 
-def agent_config(cfg_agent, arm, act: bool | None = None):
-    """The run's AgentConfig: ``torque_limit`` defaults to the URDF effort limits."""
+def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bool = False):
+    """The run's AgentConfig: with ``scale``, ``experiments.scaling.scaled_agent_config`` sizes
+    the precisions and gains to the body (``body_scales(arm, camera)``; the values written in the
+    config are read as the default arm's); ``torque_limit`` defaults to the URDF effort limits.
+    Returns ``(config, scales)`` (``scales`` None without ``scale``)."""
     c = cfg_agent
+    scales = None
+    if scale:
+        from .scaling import body_scales, scaled_agent_config
+        scales = body_scales(arm, camera)
+        try:
+            c = scaled_agent_config(c, scales)
+        except ValueError as e:
+            raise ConfigError(f"agent: {_msg(e)}") from None
     if c.torque_limit is None:
         lim = arm.effort_limit.detach().cpu().tolist()
         if all(math.isfinite(x) and x > 0 for x in lim):
@@ -181,20 +207,40 @@ def agent_config(cfg_agent, arm, act: bool | None = None):
     if act is not None:
         c = dataclasses.replace(c, act=bool(act))
     try:
-        return c.check("agent.")
+        return c.check("agent."), scales
     except ValueError as e:
         raise ConfigError(_msg(e)) from None
 
 
-def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None, backend: str = "eager"):
+def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None, backend: str = "eager",
+                camera=None, scale: bool = False):
     """``ActiveInferenceAgent`` (``backend="eager"``) or ``FastAgent(backend=...)``: same numbers
-    (to rounding), the compiled step costs seconds once per static key (batch, dtype, config)."""
+    (to rounding), the compiled step costs seconds once per static key (batch, dtype, config).
+    ``scale``: size the config to the body (:func:`agent_config`). The config used and the body
+    scales are kept as ``agent.run_config`` / ``agent.body_scales`` (for ``body.json``)."""
     from torch_aif.inference import ActiveInferenceAgent
-    config = agent_config(cfg_agent, arm, act)
+    config, scales = agent_config(cfg_agent, arm, act, camera, scale)
     if backend == "eager":
-        return ActiveInferenceAgent(g_v=g_v, h=h, config=config)
-    from torch_aif.inference.fast import FastAgent
-    return FastAgent(g_v=g_v, h=h, config=config, backend=backend)
+        agent = ActiveInferenceAgent(g_v=g_v, h=h, config=config)
+    else:
+        from torch_aif.inference.fast import FastAgent
+        agent = FastAgent(g_v=g_v, h=h, config=config, backend=backend)
+    object.__setattr__(agent, "run_config", config)
+    object.__setattr__(agent, "body_scales", scales)
+    return agent
+
+
+def body_extras(agent=None, osc_options=None) -> dict:
+    """``body.json`` entries of what was sized from the body: the agent config in use (and the
+    measured scales), the oscillator options."""
+    out = {}
+    if agent is not None:
+        out["agent_config"] = dataclasses.asdict(agent.run_config)
+        if agent.body_scales is not None:
+            out["body_scales"] = agent.body_scales.to_dict()
+    if osc_options is not None:
+        out["oscillator_options"] = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in osc_options.items()}
+    return out
 
 
 def agent_state(agent) -> dict:

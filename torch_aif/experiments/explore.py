@@ -29,10 +29,10 @@ from .schemas_explore import ExploreConfig
 
 def run_explore(cfg: ExploreConfig) -> dict:
     """Run the exploration described by ``cfg``; return the metrics (also in metrics.json)."""
-    from .build import build_arm, build_oscillator, camera_size, torch_dtype
+    from .build import body_extras, build_arm, build_oscillator, oscillator_options, camera_size, torch_dtype
     from .figures import fig3_exploration
     from .runs import Run, progress
-    from torch_aif.sim import SensorNoise, Simulator, joint_coverage
+    from torch_aif.sim import SensorNoise, Simulator, exploration_ranges, joint_coverage
 
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
@@ -49,9 +49,9 @@ def run_explore(cfg: ExploreConfig) -> dict:
                         true_acceleration=False)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"sim: {str(e).splitlines()[0]}") from None
-    osc = build_oscillator(cfg.oscillator, n, (), s.dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
+    osc = build_oscillator(cfg.oscillator, arm, (), s.dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
     run_ = Run(cfg, "explore")
-    run_.save_body(arm, camera)
+    run_.save_body(arm, camera, **body_extras(osc_options=oscillator_options(cfg.oscillator, arm)))
     steps = max(1, round(cfg.duration / s.dt))
 
     # ---- simulate: one oscillator step and one simulator step per dt
@@ -77,6 +77,14 @@ def run_explore(cfg: ExploreConfig) -> dict:
         v, visible = camera.ee_pixels(arm, Q)                 # (T, 2), (T,)
     t = torch.arange(steps + 1, dtype=torch.float64) * s.dt
     cov = joint_coverage(Q, arm.q_lower, arm.q_upper, bins=cfg.coverage_bins, margin=cfg.limit_margin)
+    # the grid over the explored window (exploration_ranges: the URDF ranges, cut to one turn,
+    # so q and q + 2 pi count as one pose); near-limit shares above are on the URDF limits
+    lo_w, hi_w = exploration_ranges(arm)
+    win = joint_coverage(Q, lo_w, hi_w, bins=cfg.coverage_bins, margin=cfg.limit_margin)
+    cov.update(window_lower=lo_w.tolist(), window_upper=hi_w.tolist(),
+               window_grid_fraction=win["grid_fraction"], window_pair_grid_fraction=win["pair_grid_fraction"],
+               window_pair_grid_fraction_min=win["pair_grid_fraction_min"],
+               window_range_fraction=win["range_fraction"])
     metrics = {
         "steps": steps, "sim_time_s": steps * s.dt, "sim_wall_s": sim_wall, "steps_per_s": steps / sim_wall,
         "sim_cpu_s": sim_cpu,  # process CPU time: wall time inflates when other jobs share the cores
@@ -96,12 +104,13 @@ def run_explore(cfg: ExploreConfig) -> dict:
                 run_.writer.add_scalar(f"qd/{name}", float(QD[k, j]), k)
                 run_.writer.add_scalar(f"tau/{name}", float(TAU[k, j]), k)
         run_.scalars(steps, {"coverage/grid_fraction": cov["grid_fraction"],
+                             "coverage/pair_grid_fraction": cov["window_pair_grid_fraction"],
                              "coverage/near_limit_fraction": cov["near_limit_fraction"],
                              "coverage/visible_fraction": metrics["visible_fraction"]})
     width, height = camera_size(camera)
     fig = fig3_exploration(p_ee, v, visible, width, height,
                            title=f"Fig. 3: Matsuoka exploration, {steps * s.dt:g} s "
-                                 f"(joint grid {100 * cov['grid_fraction']:.0f}% visited, "
+                                 f"(joint-pair grids {100 * cov['window_pair_grid_fraction']:.0f}% visited, "
                                  f"{100 * cov['near_limit_fraction']:.1f}% of the time within "
                                  f"{cfg.limit_margin:g} rad of a limit)")
     run_.figure("fig3/exploration", fig, steps, png="fig3_exploration.png")

@@ -15,7 +15,7 @@ import time
 import torch
 
 from . import figures
-from .build import (agent_state, build_agent, build_arm, build_oscillator, build_sim, load_agent_state,
+from .build import (agent_state, body_extras, build_agent, build_arm, build_oscillator, build_sim, load_agent_state,
                     torch_dtype)
 from .learn import Observation as _Obs
 from .learn import obs_dict as _obs_dict
@@ -46,12 +46,13 @@ def run_perceive(cfg, run_dir=None) -> dict:
     run = Run(cfg, "perceive", run_dir=run_dir)
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
-    run.save_body(arm, camera)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     n, B, dt = arm.n_dof, cfg.batch, cfg.sim.dt
     sim = build_sim(cfg.sim, arm, camera, (B,), cfg.seed)
-    osc = build_oscillator(cfg.oscillator, n, (B,), dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
-    agent = build_agent(cfg.agent, g_v, h, arm, act=False, backend=cfg.agent_backend)
+    osc = build_oscillator(cfg.oscillator, arm, (B,), dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
+    agent = build_agent(cfg.agent, g_v, h, arm, act=False, backend=cfg.agent_backend,
+                        camera=camera, scale=cfg.scale_to_body)
+    run.save_body(arm, camera, **body_extras(agent))
     obs = sim.reset()
     agent.reset(obs.q + cfg.mu0_offset)
 

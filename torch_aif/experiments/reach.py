@@ -16,7 +16,7 @@ import time
 import torch
 
 from . import figures
-from .build import agent_state, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
+from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
 from .config import ConfigError
 from .learn import OnlineH, enable_readout, make_change_detector, obtain_models
 from .perceive import _Obs, _obs_dict, belief_scalars
@@ -115,7 +115,6 @@ def run_reach(cfg, run_dir=None) -> dict:
     if cfg.q0 is not None and len(cfg.q0) != arm.n_dof:
         raise ConfigError(f"q0: must have {arm.n_dof} values (one per joint), got {len(cfg.q0)}")
     run = Run(cfg, "reach", run_dir=run_dir)                 # after the config checks that need the robot
-    run.save_body(arm, camera)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     dt = cfg.sim.dt
     B = (q_star if q_star is not None else v_star).shape[0]
@@ -125,7 +124,9 @@ def run_reach(cfg, run_dir=None) -> dict:
         obs = sim.reset(q0=q0)
     except ValueError as e:
         raise ConfigError(f"q0: {str(e).splitlines()[0]}") from None
-    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend,
+                        camera=camera, scale=cfg.scale_to_body)
+    run.save_body(arm, camera, **body_extras(agent))
     agent.reset(obs.q.clone())
     if kind == "joint":
         agent.set_goal(q_star=q_star)

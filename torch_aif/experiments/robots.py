@@ -46,7 +46,7 @@ def robot_overrides(name: str) -> list[str]:
 def _row(robot, explore, joint, image, learn):
     row = {"robot": robot}
     if explore is not None:
-        row.update(explore_grid=explore.get("pair_grid_fraction", explore.get("grid_fraction")),
+        row.update(explore_pair_grid=explore["window_pair_grid_fraction"],
                    explore_near_limit=explore["near_limit_fraction"])
     if learn is not None:
         row.update(nmse_g_v=learn["nmse_g_v"], nmse_h=learn["nmse_h"], learn_wall_s=learn.get("wall_time_s"))

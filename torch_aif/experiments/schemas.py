@@ -296,8 +296,11 @@ class SimConfig:
 class OscillatorConfig:
     """Keyword arguments of ``torch_aif.sim.MatsuokaOscillator`` (beside n_joints, batch_shape, dt, seed).
 
-    Empty = the oscillator's own defaults (tuned by the sim package for the default arm).
+    ``scaled`` (default): start from ``torch_aif.sim.scaled_exploration(arm)``, the options sized
+    from the body (joint ranges, effort limits, mass matrix and gravity torques), and overlay
+    ``options``; ``scaled: false``: ``options`` alone (empty = the oscillator's own defaults).
     """
+    scaled: bool = True
     options: Dict[str, Any] = field(default_factory=dict)
     seed_offset: int = 0                     # oscillator seed = run seed + seed_offset
 
@@ -386,6 +389,7 @@ class RunConfig:
     device: str = "cpu"
     threads: int = 0                         # torch.set_num_threads in the script; 0 = torch default
     agent_backend: str = "eager"             # eager | inductor | dynamo: FastAgent (same numbers) for the agent step
+    scale_to_body: bool = True               # size agent precisions/gains to the body (experiments/scaling.py)
     resume: bool = True                      # continue from <run dir>/checkpoint.pt when present
     checkpoint_period: float = 10.0          # s simulated between checkpoints
     log_period: float = 0.01                 # s simulated between tensorboard scalar points
