@@ -48,7 +48,7 @@ def home_goal(arm, margin_fraction: float = 0.1):
     """The default joint goal, (n,): the home posture plus ``+0.1, -0.1, +0.1, ...`` rad, clamped
     into the goal box. On the default arm this is the paper's Fig. 6 goal ``[0.1, -0.1]``."""
     lo, hi = goal_box(arm, 0.0, margin_fraction)
-    step = torch.tensor([0.1 if j % 2 == 0 else -0.1 for j in range(arm.n_dof)]).to(lo)
+    step = torch.tensor([0.1 if j % 2 == 0 else -0.1 for j in range(arm.n_dof)], dtype=torch.float64).to(lo)
     return torch.minimum(torch.maximum(home_posture(arm, margin_fraction) + step, lo), hi)
 
 

@@ -115,19 +115,27 @@ def main(argv=None) -> int:
                                         f"name={tag}_image"])
                 res["image"] = run_reach(cfg)
                 _keep(out / robot, f"reach_image_{args.predictor}", runs / "reach" / f"{tag}_image")
-            row = _row(robot, res["explore"], res["joint"], res["image"], res["learn"])
-            row["predictor"] = args.predictor
-            row["wall_s"] = time.perf_counter() - t0
-            rows.append(row)
-            print(json.dumps(row), file=sys.stderr, flush=True)
+            print(f"{robot}: done in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    # the table is made from the kept files, so stages run at different times share one table
+    for robot in args.robots.split(","):
+        d = out / robot
+        row = _row(robot, *(_load(d / f) for f in ("explore.json", f"reach_joint_{args.predictor}.json",
+                                                    f"reach_image_{args.predictor}.json",
+                                                    f"learn_{args.predictor}.json")))
+        row["predictor"] = args.predictor
+        rows.append(row)
     out.mkdir(parents=True, exist_ok=True)
     md = results_table(rows, out / f"table_{args.predictor}.md", out / f"table_{args.predictor}.csv")
     print(md)
     print(f"results: {out / f'table_{args.predictor}.md'}", file=sys.stderr)
     return 0
+
+
+def _load(path: Path):
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _zoo_or_default(robot: str) -> str:
