@@ -137,7 +137,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
                 sc = free_energy_scalars(agent)
                 sc["goal/error"] = float((obs.q_true - gq).norm())
                 for j in range(n):
-                    sc[f"belief/mu{j}"] = float(b.mu[0, j]); sc[f"truth/q{j}"] = float(obs.q_true[0, j])
+                    sc[f"belief/mu/{j}"] = float(b.mu[0, j]); sc[f"truth/q/{j}"] = float(obs.q_true[0, j])
                     sc[f"action/a{j}"] = float(obs.tau[0, j])
                 sc["time/step_ms"] = 1e3 * t_acc / every_log
                 t_acc = 0.0

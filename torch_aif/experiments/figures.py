@@ -108,29 +108,29 @@ def fig6_reach(t, q, mu, mu1, mu2, qdd, h_pred, a, F, goal_q=None, title: str = 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     ax = axes[0, 0]
     for j in range(n):
-        ax.plot(t, q[:, j], f"C{j}-", label=f"q{j}")
+        ax.plot(t, q[:, j], f"C{j}-", label=f"q[{j}]")
         if goal_q is not None:
             g = _np(goal_q)
             g = g[:, j] if g.ndim == 2 else np.full_like(t, g[j])
-            ax.plot(t, g, f"C{j}:", label=f"q*{j}")
+            ax.plot(t, g, f"C{j}:", label=f"q*[{j}]")
     ax.set_title("(a) joint angles and goal [rad]"), ax.legend(fontsize=8)
     ax = axes[0, 1]
     for j in range(n):
-        ax.plot(t, mu[:, j], f"C{j}-", label=f"mu{j}")
-        ax.plot(t, mu1[:, j], f"C{j}--", label=f"mu'{j}")
+        ax.plot(t, mu[:, j], f"C{j}-", label=f"mu[{j}]")
+        ax.plot(t, mu1[:, j], f"C{j}--", label=f"mu'[{j}]")
     ax.set_title("(b) beliefs mu (solid), mu' (dashed)"), ax.legend(fontsize=8)
     ax = axes[1, 0]
     for j in range(n):
-        ax.plot(t, qdd[:, j], f"C{j}-", lw=1.0, label=f"qdd{j}")
-        ax.plot(t, h_pred[:, j], f"C{j}--", lw=1.0, label=f"h{j}")
-        ax.plot(t, mu2[:, j], f"C{j}:", lw=1.0, label=f"mu''{j}")
+        ax.plot(t, qdd[:, j], f"C{j}-", lw=1.0, label=f"qdd[{j}]")
+        ax.plot(t, h_pred[:, j], f"C{j}--", lw=1.0, label=f"h[{j}]")
+        ax.plot(t, mu2[:, j], f"C{j}:", lw=1.0, label=f"mu''[{j}]")
     lo, hi = np.nanpercentile(np.concatenate([qdd.ravel(), h_pred.ravel()]), [1, 99])
     pad = 0.3 * (hi - lo) + 1e-6
     ax.set_ylim(lo - pad, hi + pad)
     ax.set_title("(c) qdd, h(a, mu, mu'), mu'' [rad/s^2]"), ax.legend(fontsize=7, ncol=2), ax.set_xlabel("t [s]")
     ax = axes[1, 1]
     for j in range(n):
-        ax.plot(t, a[:, j], f"C{j}-", label=f"a{j} [N m]")
+        ax.plot(t, a[:, j], f"C{j}-", label=f"a[{j}] [N m]")
     ax.set_xlabel("t [s]")
     ax2 = ax.twinx()
     ax2.semilogy(t, np.maximum(F, 1e-12), "k-", lw=0.8, alpha=0.6, label="F")

@@ -35,9 +35,9 @@ def belief_scalars(agent, obs) -> dict:
     b = agent.belief
     sc = free_energy_scalars(agent)
     for j in range(b.mu.shape[-1]):
-        sc[f"belief/mu{j}"] = float(b.mu[0, j]); sc[f"truth/q{j}"] = float(obs.q_true[0, j])
-        sc[f"belief/mu1_{j}"] = float(b.mu1[0, j]); sc[f"truth/qd{j}"] = float(obs.qd_true[0, j])
-        sc[f"belief/mu2_{j}"] = float(b.mu2[0, j]); sc[f"truth/qdd{j}"] = float(obs.qdd_true[0, j])
+        sc[f"belief/mu/{j}"] = float(b.mu[0, j]); sc[f"truth/q/{j}"] = float(obs.q_true[0, j])
+        sc[f"belief/mu1/{j}"] = float(b.mu1[0, j]); sc[f"truth/qd/{j}"] = float(obs.qd_true[0, j])
+        sc[f"belief/mu2/{j}"] = float(b.mu2[0, j]); sc[f"truth/qdd/{j}"] = float(obs.qdd_true[0, j])
         sc[f"action/a{j}"] = float(obs.tau[0, j])
     return sc
 
