@@ -63,3 +63,29 @@ def tanh_mlp(d_in, d_out, hidden=16, seed=0, dtype=torch.float64):
     net = nn.Sequential(nn.Linear(d_in, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
                         nn.Linear(hidden, d_out))
     return net.to(dtype)
+
+
+class Planar3Gv(nn.Module):
+    """A redundant g_v: the end-effector of a planar 3-link arm, 100 px per metre, (..., 3) -> (..., 2)."""
+
+    def __init__(self, lengths=(0.5, 0.4, 0.3)):
+        super().__init__()
+        self.lengths = lengths
+
+    def forward(self, q):
+        c = torch.cumsum(q, -1)
+        x = sum(l * torch.cos(c[..., k]) for k, l in enumerate(self.lengths))
+        y = sum(l * torch.sin(c[..., k]) for k, l in enumerate(self.lengths))
+        return 100.0 * torch.stack([x, y], -1) + 200.0
+
+
+class UnitInertiaH(nn.Module):
+    """qdd = a - beta qd (unit inertia, no gravity): cat([a, q, qd]) (..., 3n) -> (..., n)."""
+
+    def __init__(self, n, beta=0.5):
+        super().__init__()
+        self.n, self.beta = n, beta
+
+    def forward(self, x):
+        n = self.n
+        return x[..., :n] - self.beta * x[..., 2 * n:3 * n]

@@ -412,3 +412,25 @@ def test_non_finite_efference_copy_is_dropped_like_eager():
         a_f = fast.step(o, applied_action=tau)
         assert torch.allclose(a_e, a_f, rtol=1e-10, atol=1e-10)
     assert torch.equal(fast.diverged, eager.diverged) and not eager.diverged[0]
+
+
+def test_redundant_image_goal_with_rest_posture_matches_eager():
+    # 3 joints, a 2-D pixel goal: the null-space pull toward the rest posture is traced, and the
+    # rest posture is a graph input (new values reach the compiled step without a recompile)
+    g_v, h = _mlp(3, 2, 3, torch.float64), _mlp(9, 3, 4, torch.float64)
+    cfg = AgentConfig(torque_limit=[2.0, 2.0, 2.0])
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    g = torch.Generator().manual_seed(5)
+    obs = [{"q": 0.3 * torch.randn(2, 3, generator=g, dtype=torch.float64),
+            "qd": 0.3 * torch.randn(2, 3, generator=g, dtype=torch.float64),
+            "v": torch.randn(2, 2, generator=g, dtype=torch.float64),
+            "vd": torch.randn(2, 2, generator=g, dtype=torch.float64),
+            "visible": torch.ones(2, dtype=torch.bool)} for _ in range(6)]
+    for rest in (torch.tensor([0.1, 0.2, -0.3], dtype=torch.float64),
+                 torch.tensor([[0.5, -0.2, 0.0], [0.0, 0.3, 0.3]], dtype=torch.float64)):
+        for ag in (eager, fast):
+            ag.reset(torch.full((2, 3), 0.2, dtype=torch.float64))
+            ag.set_goal(v_star=torch.tensor([0.3, -0.2], dtype=torch.float64), rest=rest)
+        _one_thread(_steps_match, eager, fast, obs)
+    assert len(fast._graphs) == 2          # (3,) and (2, 3) rest layouts; not one per value

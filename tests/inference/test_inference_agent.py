@@ -7,7 +7,7 @@ import torch
 from torch_aif.inference import (ActiveInferenceAgent, AgentConfig, Belief, DivergenceError,
                                  ImageGoal, JointGoal, Precisions, as_sensor_sample, belief_update,
                                  free_energy, saturate)
-from aif_models import PlanarCameraGv, TwoLinkH, tanh_mlp
+from aif_models import Planar3Gv, PlanarCameraGv, TwoLinkH, UnitInertiaH, tanh_mlp
 
 DT = torch.float64
 
@@ -275,3 +275,43 @@ def test_divergence_is_detected_flagged_and_raised():
     with pytest.raises(DivergenceError, match="diverged"):
         for _ in range(60):
             unstable.step(obs_for(q, torch.zeros_like(q), g_v))
+
+
+def _reach_redundant(rest, steps=3000, dt=1e-3, null_gain=1.0):
+    """3 joints, a 2-D pixel goal; the plant qdd = a - 0.5 qd integrated by semi-implicit Euler."""
+    g_v, h = Planar3Gv().double(), UnitInertiaH(3).double()
+    agent = ActiveInferenceAgent(g_v=g_v, h=h, config=AgentConfig(dt=dt, image_null_gain=null_gain))
+    q = torch.tensor([[0.3, 0.6, 0.9], [-0.2, 0.8, -0.4]], dtype=DT)
+    qd = torch.zeros_like(q)
+    agent.reset(q.clone())
+    q_goal = torch.tensor([[0.9, 0.1, 0.5], [0.4, 0.4, 0.2]], dtype=DT)
+    with torch.no_grad():
+        v_star = g_v(q_goal)
+    agent.set_goal(v_star=v_star, rest=rest)
+    for _ in range(steps):
+        a = agent.step(obs_for(q, qd, g_v))
+        qd = qd + dt * (a - 0.5 * qd)
+        q = q + dt * qd
+    with torch.no_grad():
+        return q, (g_v(q) - v_star).norm(dim=-1)
+
+
+def test_redundant_image_goal_null_space_goes_to_the_rest_posture():
+    rest = torch.tensor([0.2, 0.5, 0.4], dtype=DT)
+    q_rest, err_rest = _reach_redundant(rest, steps=1500)
+    q_free, err_free = _reach_redundant(None, steps=1500)
+    # the pixel goal either way (measured after 1.5 s: 0.51 / 0.58 px with rest, 0.27 / 0.46 without)
+    assert (err_rest < 1.0).all() and (err_free < 1.0).all()
+    # with the rest posture the arm ends nearer to it than the least-norm motion leaves it
+    # (measured: 0.62 vs 0.69 rad and 0.25 vs 0.77 rad)
+    d_rest, d_free = (q_rest - rest).norm(dim=-1), (q_free - rest).norm(dim=-1)
+    assert (d_rest < 0.95 * d_free).all() and d_rest.sum() < 0.7 * d_free.sum(), (d_rest, d_free)
+
+
+def test_rest_is_only_for_image_goals():
+    agent, _, _ = make_agent(())
+    agent.reset(torch.zeros(2, dtype=DT))
+    with pytest.raises(ValueError, match="rest goes with an image goal"):
+        agent.set_goal(q_star=torch.zeros(2, dtype=DT), rest=torch.zeros(2, dtype=DT))
+    with pytest.raises(ValueError, match="rest must have shape"):
+        agent.set_goal(v_star=torch.zeros(2, dtype=DT), rest=torch.zeros(3, dtype=DT))

@@ -132,7 +132,8 @@ def run_reach(cfg, run_dir=None) -> dict:
         agent.set_goal(q_star=q_star)
         tol = cfg.goal.tolerance or 0.01
     else:
-        agent.set_goal(v_star=v_star)
+        # a redundant arm's null space is pulled toward the start (home) posture
+        agent.set_goal(v_star=v_star, rest=q0.to(dtype))
         tol = cfg.goal.tolerance or 2.0
 
     online = None

@@ -60,7 +60,9 @@ class AgentConfig(CountsChanges):
     Goals (``goals.py``): ``goal_form`` in ``attractor | static``; attractor ``goal_precision``
     (``P_att``), ``goal_kp`` [1/s^2], ``goal_kd`` [1/s]; static ``static_goal_precision`` (``P*``,
     per rad^2 for joint goals, per px^2 for image goals); ``image_damping`` relative damping of the
-    pseudo-inverse of ``J_gv``.
+    pseudo-inverse of ``J_gv``; ``image_null_gain`` the null-space pull toward a rest posture of an
+    image goal on a redundant arm (``set_goal(v_star=..., rest=...)``; 1 = the joint attractor's
+    dynamics in the null space; no effect without ``rest`` or when ``n <= d_v``).
 
     Numerics: ``jvp`` in ``forward | reverse`` (see ``model_jvp``); ``divergence`` in
     ``flag | raise``, ``f_max`` threshold on F, ``check_every`` steps between checks when raising.
@@ -92,6 +94,7 @@ class AgentConfig(CountsChanges):
     goal_kd: float = 10.0
     static_goal_precision: float = 1.0
     image_damping: float = 1e-3
+    image_null_gain: float = 1.0
     jvp: str = "reverse"
     divergence: str = "flag"
     f_max: float = 1e10
@@ -121,7 +124,7 @@ class AgentConfig(CountsChanges):
             if not (getattr(self, name) > 0):
                 bad(name, "must be > 0")
         for name in ("p_q", "p_qd", "p_v", "p_vd", "p_h", "gn_gain", "gn_damping", "k_a",
-                     "sensory_c", "dt_a", "image_damping"):
+                     "sensory_c", "dt_a", "image_damping", "image_null_gain"):
             v = getattr(self, name)
             if not (v >= 0) or v == float("inf"):
                 bad(name, "must be finite and >= 0 (0 turns it off)")
@@ -298,16 +301,21 @@ class ActiveInferenceAgent(nn.Module):
 
     # --------------------------------------------------------------------- goals
     def set_goal(self, goal: Optional[_Goal] = None, *, q_star: Optional[Tensor] = None,
-                 v_star: Optional[Tensor] = None, form: Optional[str] = None) -> None:
+                 v_star: Optional[Tensor] = None, form: Optional[str] = None,
+                 rest: Optional[Tensor] = None) -> None:
         """Replace the goal (may be called at any time during a run).
 
         ``set_goal(q_star=...)`` a joint goal ``(..., n)``; ``set_goal(v_star=...)`` an image goal
         ``(..., d_v)``, both with the config's form and gains (``form`` overrides the config);
+        ``rest (..., n)``: with an image goal on a redundant arm, the posture its null space is
+        pulled toward (gain ``config.image_null_gain``, see :class:`ImageGoal`);
         ``set_goal(goal_obj)`` any goal term; ``set_goal(None)`` clears the goals.
         """
         given = sum(x is not None for x in (goal, q_star, v_star))
         if given > 1:
             raise ValueError("set_goal: give one of goal, q_star, v_star")
+        if rest is not None and v_star is None:
+            raise ValueError("set_goal: rest goes with an image goal (v_star=...)")
         c = self.config
         form = c.goal_form if form is None else form
         if form not in GOAL_FORMS:
@@ -323,7 +331,12 @@ class ActiveInferenceAgent(nn.Module):
             v_star = torch.as_tensor(v_star)
             if state is not None:
                 self._check_target("v_star", v_star, None)
-            goal = ImageGoal(v_star, form, prec, c.goal_kp, c.goal_kd, c.image_damping)
+            if rest is not None:
+                rest = torch.as_tensor(rest)
+                if state is not None:
+                    self._check_target("rest", rest, state.mu.shape[-1])
+            goal = ImageGoal(v_star, form, prec, c.goal_kp, c.goal_kd, c.image_damping,
+                             rest=rest, null_gain=c.image_null_gain)
         if goal is None:
             self.goals = ()
             return

@@ -327,7 +327,7 @@ class TracedStep:
     ``inputs`` (a flat tuple of tensors, in this order): every model tensor of ``g_v``, ``h`` and
     the precisions (``_module_structure`` order); ``mu, mu1, mu2, a, diverged``; the present
     observation fields of ``q, qd, v, vd, visible``; the applied action (if given); the goal
-    targets; the torque limit (if any). Outputs: ``(AgentState, E (..., 1 + n_terms))`` with
+    tensors (``goal.tensors()``: targets, an image goal's rest posture); the torque limit (if any). Outputs: ``(AgentState, E (..., 1 + n_terms))`` with
     ``E[..., 0] = F`` and ``E[..., 1 + i]`` the term ``term_names[i]``.
     """
 
@@ -357,9 +357,7 @@ class TracedStep:
             applied = xs.pop(0) if has_applied else None
             gls = []
             for g in goals:
-                g2 = copy.copy(g)
-                g2.target = xs.pop(0)
-                gls.append(g2)
+                gls.append(g.with_tensors([xs.pop(0) for _ in g.tensors()]))
             limit = xs.pop(0) if has_limit else None
             new, F, terms = fast_step(state, *(obs.get(k) for k in _FIELDS), applied,
                                       bind(prec_mod, *models[2]), bind(g_v, *models[0]),
@@ -542,7 +540,7 @@ class FastAgent(ActiveInferenceAgent):
                 and c[5] == threads):
             return c[6]
         goals = tuple((type(g), tuple(v for v in vars(g).values() if not isinstance(v, Tensor)),
-                       _layout(g.target)) for g in self.goals)
+                       tuple(_layout(t) for t in g.tensors())) for g in self.goals)
         key = (threads, tuple(vars(self.config).values()), goals, enabled, _layout(self._limit))
         self._config_cache = (SETTINGS_EPOCH[0], self.config, self.goals, self._limit, enabled,
                               threads, key)
@@ -632,7 +630,7 @@ class FastAgent(ActiveInferenceAgent):
             obs = [x.to(mu) if c else x for x, c in zip(obs, self._convert)]
         inputs = (*model_tensors, *state, *obs,
                   *(() if applied is None else (applied,)),
-                  *[g.target for g in self.goals],
+                  *[t for g in self.goals for t in g.tensors()],
                   *(() if self._limit is None else (self._limit,)))
         # the belief state is normally the last graph's own output (known layout)
         state_layout = self._last_state_layout if state is self._last_out else _layout_all(state)

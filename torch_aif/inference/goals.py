@@ -11,7 +11,9 @@ Two target spaces and two forms are provided:
       F_goal = 1/2 P_att |mu2 - (Kp dir(mu) - Kd mu1)|^2,
 
   with ``dir = q* - mu`` (joint goal) or ``dir = J^T (J J^T + lambda I)^-1 (v* - g_v(mu))``
-  (image goal; ``J = d g_v / d mu`` by autograd, a damped pseudo-inverse). The belief then
+  (image goal; ``J = d g_v / d mu`` by autograd, a damped pseudo-inverse; on a redundant arm,
+  ``n > d_v``, plus the null-space pull ``g_null (I - J^+ J) (q_rest - mu)`` toward a rest posture
+  when one is given, see :class:`ImageGoal`). The belief then
   *expects* a critically-damped-like motion toward the goal, and the direct action path (the
   Gauss-Newton step through ``h``) turns that expected acceleration into torque. This is the form
   that reaches goals when the dynamics term ``h`` is part of ``F``.
@@ -89,9 +91,21 @@ class _Goal(CountsChanges):
         return 0.5 * self.precision * (e * e).sum(-1)
 
     def to(self, like: Tensor) -> "_Goal":
-        """Move the target to ``like``'s dtype/device (in place; returns self)."""
-        self.target = self.target.to(dtype=like.dtype, device=like.device)
+        """Move the goal's tensors to ``like``'s dtype/device (in place; returns self)."""
+        return self._set_tensors([t.to(dtype=like.dtype, device=like.device) for t in self.tensors()])
+
+    def tensors(self) -> tuple:
+        """The goal's tensor data, in a fixed order (what a compiled step takes as inputs)."""
+        return (self.target,)
+
+    def _set_tensors(self, ts) -> "_Goal":
+        (self.target,) = ts
         return self
+
+    def with_tensors(self, ts) -> "_Goal":
+        """A shallow copy of this goal holding the tensors ``ts`` (as ordered by :meth:`tensors`)."""
+        import copy
+        return copy.copy(self)._set_tensors(list(ts))
 
     def __repr__(self):
         return (f"{type(self).__name__}(target={tuple(self.target.shape)}, form={self.form!r}, "
@@ -116,33 +130,65 @@ class JointGoal(_Goal):
 class ImageGoal(_Goal):
     """Bring the end-effector's image ``g_v(mu)`` to the pixel ``v* (..., d_v)`` and stop.
 
-    attractor: ``1/2 P_att |mu2 - (Kp J^+ (v* - g_v(mu)) - Kd mu1)|^2`` with ``J^+`` the damped
-    pseudo-inverse of ``J = d g_v / d mu`` (autograd, :func:`damped_pseudo_inverse_direction`);
-    static: ``1/2 P* |v* - g_v(mu)|^2``. Precisions of the static form are per pixel^2.
+    attractor: ``1/2 P_att |mu2 - (Kp dir - Kd mu1)|^2`` with ``dir = J^+ (v* - g_v(mu))``,
+    ``J^+`` the damped pseudo-inverse of ``J = d g_v / d mu`` (autograd,
+    :func:`damped_pseudo_inverse_direction`); static: ``1/2 P* |v* - g_v(mu)|^2``. Precisions of
+    the static form are per pixel^2.
+
+    The null space of a redundant arm (``n > d_v``: a 2-D pixel goal for 7 joints): ``J^+ e`` is
+    the least-norm joint motion, so without a rest posture the belief (and with it the arm) only
+    keeps its null-space coordinates where they are (``Kd mu1`` damps their velocity) and can
+    drift onto a joint stop on the way. With ``rest`` (``q_rest (..., n)``) and ``null_gain > 0``,
+    ``dir += null_gain (I - J^+ J)(q_rest - mu)``: the attractor also pulls the posture toward
+    ``q_rest`` inside the null space (with the same ``Kp, Kd``: a second-order attractor of the
+    posture that leaves the pixel error, to first order, alone). It applies only when
+    ``n > d_v`` (a static, shape-based choice), so a non-redundant arm's goal is unchanged.
     """
 
     space = "image"
 
     def __init__(self, target, form="attractor", precision=0.01, kp=25.0, kd=10.0,
-                 damping: float = 1e-3, name: str = "goal"):
+                 damping: float = 1e-3, name: str = "goal", rest: Optional[Tensor] = None,
+                 null_gain: float = 0.0):
         super().__init__(target, form, precision, kp, kd, name)
         if not (float(damping) >= 0):
             raise ValueError(f"image goal damping must be >= 0, got {damping}")
+        if not (float(null_gain) >= 0):
+            raise ValueError(f"image goal null_gain must be >= 0, got {null_gain}")
+        if rest is not None and (not torch.is_tensor(rest) or not rest.is_floating_point()
+                                 or not bool(torch.isfinite(rest).all())):
+            raise ValueError("image goal rest posture must be a finite floating-point tensor (..., n)")
         self.damping = float(damping)
+        self.rest = rest
+        self.null_gain = float(null_gain)
+
+    def tensors(self) -> tuple:
+        return (self.target,) if self.rest is None else (self.target, self.rest)
+
+    def _set_tensors(self, ts):
+        self.target = ts[0]
+        self.rest = ts[1] if len(ts) > 1 else None
+        return self
 
     def direction(self, mu, g_v, jvp_mode):
         v, J = model_jacobian(g_v, mu, jvp_mode)           # (..., d_v), (..., d_v, n)
-        return damped_pseudo_inverse_direction(J, self.target - v, self.damping)
+        d = damped_pseudo_inverse_direction(J, self.target - v, self.damping)
+        if self.rest is not None and self.null_gain > 0 and J.shape[-1] > J.shape[-2]:
+            r = self.rest - mu                                             # (..., n)
+            Jr = (J @ r.unsqueeze(-1)).squeeze(-1)                         # (..., d_v)
+            d = d + self.null_gain * (r - damped_pseudo_inverse_direction(J, Jr, self.damping))
+        return d
 
     def static_error(self, mu, g_v):
         return self.target - g_v(mu)
 
 
 def make_goal(space: str, target: Tensor, form: str, precision: float, kp: float, kd: float,
-              damping: float = 1e-3, name: str = "goal") -> Optional[_Goal]:
+              damping: float = 1e-3, name: str = "goal", rest: Optional[Tensor] = None,
+              null_gain: float = 0.0) -> Optional[_Goal]:
     """Factory: ``space in ("joint", "image")``."""
     if space == "joint":
         return JointGoal(target, form, precision, kp, kd, name)
     if space == "image":
-        return ImageGoal(target, form, precision, kp, kd, damping, name)
+        return ImageGoal(target, form, precision, kp, kd, damping, name, rest, null_gain)
     raise ValueError(f"goal space must be 'joint' or 'image', got {space!r}")
