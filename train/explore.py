@@ -1,19 +1,7 @@
-"""Exploration with the Matsuoka oscillator (the paper's Fig. 3).
+"""``explore`` experiment, the paper's Fig. 3 (see torch_aif/experiments/explore.py and
+configs/explore.yaml).
 
     python train/explore.py [--config configs/explore.yaml] [key=value ...]
-
-Drives one arm with :class:`torch_aif.sim.MatsuokaOscillator` torques for ``duration`` s of
-simulated time and writes, into ``<out_dir>/explore/<name>/`` (``name`` empty = UTC timestamp):
-
-    config.yaml             the resolved config
-    fig3_exploration.png    end-effector path in 3-D and in the image
-    metrics.json            joint-space coverage, time near the joint limits, wall time, steps/s
-    trajectory.npz          t, q, qd, tau (T, n), p_ee (T, 3), v (T, 2), visible (T,)
-    tb/                     tensorboard: scalars q/<joint>, qd/<joint>, tau/<joint>, coverage, the figure
-
-The simulator runs without the camera; the image path is the projection of the recorded
-end-effector path afterwards (one batched call instead of one per step).
-A config error prints one line naming the key and exits with code 2.
 """
 from __future__ import annotations
 
