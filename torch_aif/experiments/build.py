@@ -155,15 +155,18 @@ def oscillator_options(osc_cfg, arm) -> dict:
 
 def build_oscillator(osc_cfg, arm, batch_shape, dt: float, seed: int, dtype, device="cpu",
                      prefix: str = "learn.oscillator."):
-    """A :class:`MatsuokaOscillator` for ``arm`` with :func:`oscillator_options`."""
+    """A :class:`MatsuokaOscillator` for ``arm`` with :func:`oscillator_options` (kept as
+    ``osc.options`` for ``body.json``)."""
     from torch_aif.sim import MatsuokaOscillator
     try:
         opts = oscillator_options(osc_cfg, arm)
-        return MatsuokaOscillator(arm.n_dof, batch_shape=tuple(batch_shape), dt=float(dt),
-                                  seed=int(seed) + int(osc_cfg.seed_offset), dtype=dtype, device=device,
-                                  **opts)
+        osc = MatsuokaOscillator(arm.n_dof, batch_shape=tuple(batch_shape), dt=float(dt),
+                                 seed=int(seed) + int(osc_cfg.seed_offset), dtype=dtype, device=device,
+                                 **opts)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{prefix}options: {_msg(e)}") from None
+    osc.options = opts
+    return osc
 
 
 def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: int = 0):

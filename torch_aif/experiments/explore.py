@@ -29,7 +29,7 @@ from .schemas_explore import ExploreConfig
 
 def run_explore(cfg: ExploreConfig) -> dict:
     """Run the exploration described by ``cfg``; return the metrics (also in metrics.json)."""
-    from .build import body_extras, build_arm, build_oscillator, oscillator_options, camera_size, torch_dtype
+    from .build import body_extras, build_arm, build_oscillator, camera_size, torch_dtype
     from .figures import fig3_exploration
     from .runs import Run, progress
     from torch_aif.sim import SensorNoise, Simulator, exploration_ranges, joint_coverage
@@ -51,7 +51,7 @@ def run_explore(cfg: ExploreConfig) -> dict:
         raise ConfigError(f"sim: {str(e).splitlines()[0]}") from None
     osc = build_oscillator(cfg.oscillator, arm, (), s.dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
     run_ = Run(cfg, "explore")
-    run_.save_body(arm, camera, **body_extras(osc_options=oscillator_options(cfg.oscillator, arm)))
+    run_.save_body(arm, camera, **body_extras(osc_options=osc.options))
     steps = max(1, round(cfg.duration / s.dt))
 
     # ---- simulate: one oscillator step and one simulator step per dt

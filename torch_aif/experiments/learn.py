@@ -28,7 +28,7 @@ from pathlib import Path
 import torch
 
 from . import figures
-from .build import body_extras, build_arm, build_oscillator, oscillator_options, build_predictor, build_sim, camera_size, torch_dtype
+from .build import body_extras, build_arm, build_oscillator, build_predictor, build_sim, camera_size, torch_dtype
 from .runs import Recorder, Run, load_checkpoint, progress
 
 _OBS_KEYS = ("q", "qd", "v", "vd", "visible", "t", "qdd_true", "q_true", "qd_true", "v_true", "vd_true", "tau")
@@ -170,13 +170,13 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
     s = cfg.learn
     dtype = torch_dtype(cfg.dtype)
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
-    run.save_body(arm, camera, **body_extras(osc_options=oscillator_options(cfg.learn.oscillator, arm)))
     n = arm.n_dof
     g_v = build_predictor(cfg.g_v, "g_v", arm, camera, dtype, cfg.device, cfg.seed)
     h = build_predictor(cfg.h, "h", arm, camera, dtype, cfg.device, cfg.seed)
     kinds = {"g_v": cfg.g_v.kind, "h": cfg.h.kind}
     sim = build_sim(cfg.sim, arm, camera, (s.batch,), cfg.seed)
     osc = build_oscillator(s.oscillator, arm, (s.batch,), cfg.sim.dt, cfg.seed, dtype, cfg.device)
+    run.save_body(arm, camera, **body_extras(osc_options=osc.options))
     held = make_heldout(cfg, arm, camera, s)
 
     dt = cfg.sim.dt
