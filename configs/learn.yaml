@@ -15,7 +15,7 @@ learn:
   batch: 32             # arms explored in parallel (320 arm-seconds of experience)
   sample_period: 0.01   # one (x, y) pair per arm every 10 ms
   update_period: 0.05   # learner update every 50 ms with the samples since the last one
-  qdd_target: finite_difference
+  qdd_target: auto      # smoothed when sim.noise.qd > 0 (learners.smoothing), else central difference
   eval_period: 2.0
   heldout_duration: 5.0
   heldout_seed_offset: 1000

@@ -62,6 +62,7 @@ def _outputs(run_dir):
     return m, traj, ck
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     env = {**os.environ, "PYTHONHASHSEED": "0"}
     ref = subprocess.run(_args(tmp_path, "ref"), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)

@@ -183,6 +183,7 @@ def _panda_or_copy(tmp_path):
     return robot.Arm.from_urdf(str(p), ee_link="panda_hand", dtype=DT)
 
 
+@pytest.mark.slow
 def test_closed_loop_scaled_vs_unscaled(tmp_path):
     """Panda, analytic models, 3 random joint goals, 0.15 s (150 steps, a few seconds per config
     on one core). With the default config the ``h`` term is ~100x too stiff for the explicit

@@ -51,6 +51,30 @@ def test_learn(learned):
     assert ck["kinds"] == {"g_v": "mlp", "h": "mlp"} and "h" in ck and "g_v" in ck
 
 
+def test_learn_with_smoothed_targets_resumes_exactly(tmp_path, monkeypatch):
+    # learn.qdd_target=smoothed: the h samples come from the local fit (learners.smoothing); its
+    # ring buffer is part of the checkpoint, so a crash and resume ends as an uninterrupted run
+    args = [*MLP, "learn.qdd_target=smoothed", "learn.qdd_window=0.02", "checkpoint_period=0.05"]
+    d, m = _run("learn", tmp_path, *args, name="ref")
+    assert m["samples_h"] > 0 and np.isfinite(m["nmse_h"]) and m["qdd_target"] == "smoothed"
+    from torch_aif.experiments import runs
+    real_save, calls = runs.Run.save, []
+
+    def crashing_save(self, state):
+        real_save(self, state)
+        calls.append(state["step"])
+        if len(calls) == 2:
+            raise KeyboardInterrupt("simulated crash")
+    monkeypatch.setattr(runs.Run, "save", crashing_save)
+    with pytest.raises(KeyboardInterrupt):
+        _run("learn", tmp_path, *args, name="crash")
+    monkeypatch.undo()
+    assert torch.load(tmp_path / "learn" / "crash" / "checkpoint.pt", weights_only=True)["smoother"]["count"] > 0
+    d2, m2 = _run("learn", tmp_path, *args, name="crash")
+    for k in ("samples_h", "nmse_h", "nmse_g_v", "eval_nmse_h"):
+        assert m2[k] == m[k], k
+
+
 def test_perceive_analytic(tmp_path):
     d, m = _run("perceive", tmp_path, "predictor=analytic", "duration=0.06", "settle=0.02", "batch=2")
     assert COMMON | {"rmse_q", "rmse_qd", "rmse_qdd", "nrmse_qdd", "pass_q", "pass_qd"} <= m.keys()
@@ -87,6 +111,7 @@ def test_reach_with_learned_models_learning_online(tmp_path, learned):
     assert int(ck["h"]["n_seen"]) > int(learned_h["n_seen"])        # h kept learning while reaching
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("online", [False, True])
 def test_reach_with_the_compiled_agent_equals_eager(tmp_path, learned, online):
     # agent_backend=inductor runs FastAgent. With the true models and no learning the
@@ -125,8 +150,11 @@ def test_adapt_and_crash_resume(tmp_path, learned, monkeypatch):
             "online.sample_period=0.004", "online.update_period=0.02", "online.recent_window=0.04",
             "checkpoint_period=0.04", "tensorboard=true",
             # change detection with windows short enough to run (and be checkpointed) here
-            "online.change_window=0.02", "online.change_min_baseline=0.04", "online.change_holdoff=0.04"]
+            "online.change_window=0.02", "online.change_min_baseline=0.04", "online.change_holdoff=0.04",
+            # the noise-aware online targets (auto picks them for noisy velocities): their window resumes too
+            "online.qdd_target=smoothed", "online.qdd_window=0.02"]
     d, m = _run("adapt", tmp_path, *args, name="ref")
+    assert m["online_qdd_target"] == "smoothed"
     assert isinstance(m["changes_detected_at_s"], list)
     assert COMMON | {"h_err_pre", "recovery_time_s", "reach_success_before", "reach_success_after"} <= m.keys()
     assert TRAJ | {"h_err", "t_h_err"} <= _traj(d).keys()

@@ -286,6 +286,7 @@ def test_image_goal_and_sensory_action_path_match_eager():
     assert set(fast.free_energy) == set(eager.free_energy)
 
 
+@pytest.mark.slow
 def test_analytic_models_trace_and_match_eager():
     # the ground-truth models: h holds its inertial parameters as buffers (graph inputs), g_v a
     # pytorch-kinematics chain whose constant tensors are baked into the graph
@@ -363,6 +364,7 @@ def test_aliased_inputs_on_the_first_call_are_not_compiled_as_aliases():
     _one_thread(_steps_match, eager, fast, [first, *obs[1:]])
 
 
+@pytest.mark.slow
 def test_graph_with_lifted_constants_keeps_the_wrapped_call():
     # analytic h holds its inertial parameters as buffers and g_v's kinematic-chain constants
     # are baked into the graph; the unwrapped call is taken only when AOT autograd passes the
@@ -381,6 +383,7 @@ def test_graph_with_lifted_constants_keeps_the_wrapped_call():
     assert (entry.raw is None) == (n_lifted > 0)
 
 
+@pytest.mark.slow
 def test_precision_switch_and_thread_count_reach_the_graph():
     # the config part of the key is cached between steps (torch_aif.inference.epoch); a term
     # switched off in place and a new torch thread count must still give a new graph
@@ -414,6 +417,7 @@ def test_non_finite_efference_copy_is_dropped_like_eager():
     assert torch.equal(fast.diverged, eager.diverged) and not eager.diverged[0]
 
 
+@pytest.mark.slow
 def test_redundant_image_goal_with_rest_posture_matches_eager():
     # 3 joints, a 2-D pixel goal: the null-space pull toward the rest posture is traced, and the
     # rest posture is a graph input (new values reach the compiled step without a recompile)

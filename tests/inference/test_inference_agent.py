@@ -296,6 +296,7 @@ def _reach_redundant(rest, steps=3000, dt=1e-3, null_gain=1.0):
         return q, (g_v(q) - v_star).norm(dim=-1)
 
 
+@pytest.mark.slow
 def test_redundant_image_goal_null_space_goes_to_the_rest_posture():
     rest = torch.tensor([0.2, 0.5, 0.4], dtype=DT)
     q_rest, err_rest = _reach_redundant(rest, steps=1500)

@@ -5,10 +5,9 @@ truth ``g_v``/``h`` of ``torch_aif.learners``. One control step with these analy
 tens of milliseconds of Python overhead (RNEA/CRBA and the camera are many small ops), so the
 full protocol (20 random joint goals + 10 image goals, noise-free and noisy, the static-prior form
 beside the default) takes about a minute per scenario; it runs by default (CI included) and
-``TORCH_AIF_QUICK=1`` skips it during development. Every scenario prints its numbers
+``pytest -m "not slow"`` skips it during development. Every scenario prints its numbers
 (``pytest -s``).
 """
-import os
 
 import pytest
 import torch
@@ -19,8 +18,7 @@ import torch_aif.sim as sim_mod  # noqa: E402
 
 from torch_aif.inference import ActiveInferenceAgent, AgentConfig  # noqa: E402
 
-QUICK = os.environ.get("TORCH_AIF_QUICK") == "1"
-slow = pytest.mark.skipif(QUICK, reason="full reaching protocol skipped: TORCH_AIF_QUICK=1")
+slow = pytest.mark.slow
 DT = torch.float64
 
 
@@ -31,6 +29,7 @@ def world():
     return arm, cam, learners.analytic_g_v(arm, cam), learners.analytic_h(arm)
 
 
+@slow
 def test_perception_fig4(world):
     """Belief 0.5 rad off, arm driven by the Matsuoka oscillator, no action: after 1 s the RMSE
     of mu - q < 0.01 rad and of mu1 - qd < 0.05 rad/s (window [1.0, 1.1] s)."""
@@ -129,6 +128,7 @@ def random_goals(arm, g_v, n_joint, n_image, seed=0):
         return qj, g_v(qi)
 
 
+@slow
 def test_reach_paper_goal_fig6(world):
     """q* = [0.1, -0.1], come to rest: within 0.01 rad in < 5 s, never at a joint limit."""
     q_goal = torch.tensor([[0.1, -0.1]], dtype=DT)
@@ -156,12 +156,15 @@ def test_reach_random_joint_and_image_goals(world, noisy):
 
 
 @slow
-def test_static_prior_form_measured(world):
-    """The paper's reading (static prior on mu) beside the default: recorded, not asserted."""
+def test_static_prior_form_fails_as_documented(world):
+    """The paper's reading (static prior on mu) beside the default: it reaches no goal."""
     arm, cam, g_v, h = world
     qj, vi = random_goals(arm, g_v, 20, 0)
     qj = torch.cat([torch.tensor([[0.1, -0.1]], dtype=DT), qj[:9]])
     r = reach(world, qj, qj.new_zeros(0, 2), form="static")
     summary("static prior on mu, noise-free", r)
     print(f"static prior: diverged {int(r['diverged'].sum())}/{len(qj)}, final errors {r['final'].tolist()}")
-    assert torch.isfinite(r["final"]).all()     # a measurement: the run completed
+    # the failure the README documents (and the reason the attractor form is the default): no
+    # goal reached, the arms far from their goals (1.3-2.3 rad when measured)
+    assert int((r["final"] < 0.01).sum()) == 0
+    assert float(r["final"].median()) > 0.5

@@ -40,6 +40,7 @@ def _nmse(p, x, y):
 
 
 # ------------------------------------------------------------------------ published benchmarks
+@pytest.mark.slow
 def test_sincos_benchmark_reaches_c_library_range():
     """y = sin(x1) cos(x2) on [-pi, pi]^2, 5000 streamed samples with noise std 0.05.
 

@@ -147,6 +147,7 @@ def test_default_arm_close_to_hand_tuned():
     assert opts["tau_r"] == pytest.approx([0.1, 0.1 * (1 + 5 ** 0.5) / 2], rel=0.05)
 
 
+@pytest.mark.slow
 def test_default_arm_coverage_not_worse():
     """12 s on two arms: the scaled options cover the default arm's grid better than the
     hand-tuned ones (measured here: 75.5 % vs 65 %, near a limit 6.9 % vs 8.8 %; over 60 s x 4 arms
@@ -161,6 +162,7 @@ def test_default_arm_coverage_not_worse():
     assert n_s <= n_d + 0.02, (n_s, n_d)
 
 
+@pytest.mark.slow
 def test_arm3dof_coverage_scaled_beats_unscaled():
     """10 s on two 3-DOF arms. The 2-element defaults are refused for 3 joints; padded to 3 joints
     (the elbow's values repeated) they cover half as much and sit near a stop 18-28 % of the time

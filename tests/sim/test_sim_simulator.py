@@ -14,6 +14,7 @@ def total_energy(arm, q, qd):
 
 
 # ------------------------------------------------------------------ energy (issue 2: "what it must show")
+@pytest.mark.slow
 def test_energy_drift_default_arm_rk4_10s():
     """Damping and torque off: total energy of the default arm drifts < 1e-4 (relative) over
     10 s with RK4 at 1 ms (issue 2). Relative to the largest kinetic energy reached (the energy

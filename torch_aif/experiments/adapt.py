@@ -24,7 +24,7 @@ import torch
 
 from . import figures
 from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
-from .learn import OnlineH, enable_readout, make_change_detector, obtain_models
+from .learn import make_online_h, obtain_models
 from .perceive import _Obs, _obs_dict, free_energy_scalars
 from .reach import home_posture, random_joint_goals
 from .runs import Recorder, Run, progress
@@ -50,10 +50,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     n, dt = arm.n_dof, cfg.sim.dt
-    online = OnlineH(h, dt, cfg.online.sample_period, cfg.online.update_period, arm.q_lower, arm.q_upper,
-                     cfg.online.new_fraction, cfg.online.steps_per_update,
-                     make_change_detector(cfg.online))
-    enable_readout(h, cfg.online)
+    online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd)
     sim = build_sim(cfg.sim, arm, camera, (1,), cfg.seed)
     obs = sim.reset(q0=home_posture(arm, cfg.goal_margin_fraction))
     agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend,
@@ -167,7 +164,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
         "reach_success_before": sum(before) / len(before) if before else float("nan"),
         "reach_success_after": sum(after) / len(after) if after else float("nan"),
         "goal_errors": [e for _, e in gr], "goal_times": [t for t, _ in gr],
-        "changes_detected_at_s": list(online.changes),
+        "changes_detected_at_s": list(online.changes), "online_qdd_target": online.qdd_target,
     }
     if learn_metrics is not None:
         metrics["learn_nmse_h"] = learn_metrics["nmse_h"]

@@ -6,7 +6,9 @@ The loop (all ``B = learn.batch`` arms in one batched simulator, each with its o
 2. every ``sample_period`` one sample per arm is streamed (what a real robot has: sensed values):
    ``h``:  ``x = cat([a, q, qd])``, ``y = qdd`` with ``qdd`` the central difference of the sensed
    velocity ``(qd[k+1] - qd[k-1]) / (2 dt)`` and ``a`` the mean torque over those two steps
-   (``learn.qdd_target=true``: the simulator's true ``qdd`` instead);
+   (``learn.qdd_target``: ``auto`` (default) = this central difference with noiseless velocities,
+   ``smoothed`` with noisy ones (``sim.noise.qd > 0``: the local fit of
+   :mod:`torch_aif.learners.smoothing`, ~74x less target noise); ``true``: the simulator's ``qdd``);
    ``g_v``: ``x = q``, ``y = v`` only when the camera saw the end-effector at that step;
 3. every ``update_period`` the samples streamed since the last update go to ``update(x, y)``
    (each learner keeps its own bounded memory: the mlp's replay buffer, the gp's support set, the
@@ -110,15 +112,25 @@ class StreamState:
 
 
 def stream_sample(st: StreamState, obs, dt: float, target: str, q_lower=None, q_upper=None,
-                  margin: float = 1e-3) -> None:
+                  margin: float = 1e-3, smoother=None) -> None:
     """Append one sample per arm for the state of the *previous* step (central difference).
 
     ``h`` samples taken at a joint stop (sensed ``q`` within ``margin`` of a URDF limit at step
     k-2, k-1 or k) are dropped: the end stop is an impact, not the smooth dynamics of Eq. 22
-    that ``h`` models, and its finite-difference acceleration is a spike.
+    that ``h`` models, and its finite-difference acceleration is a spike. ``target="smoothed"``:
+    the ``h`` sample is ``smoother.sample()`` instead (a
+    :class:`~torch_aif.learners.smoothing.WindowedAcceleration` pushed every step; its sample
+    describes the centre of its window), the ``g_v`` sample as before.
     """
     p, p2 = st.prev, st.prev2
     if p is None or p2 is None:
+        return
+    if target == "smoothed":
+        got = smoother.sample()
+        if got is not None:
+            st.pending["xh"].append(got[0])
+            st.pending["yh"].append(got[1])
+        _append_g_v(st, p)
         return
     if target == "true":
         a, y = p["tau"], p["qdd_true"]
@@ -133,10 +145,24 @@ def stream_sample(st: StreamState, obs, dt: float, target: str, q_lower=None, q_
     keep = keep.reshape(-1)
     st.pending["xh"].append(torch.cat([a, p["q"], p["qd"]], -1).reshape(-1, 3 * n)[keep])
     st.pending["yh"].append(y.reshape(-1, n)[keep])
+    _append_g_v(st, p)
+
+
+def _append_g_v(st: StreamState, p: dict) -> None:
+    n = p["q"].shape[-1]
     vis = p["visible"].reshape(-1)
     if bool(vis.any()):
         st.pending["xg"].append(p["q"].reshape(-1, n)[vis])
         st.pending["yg"].append(p["v"].reshape(-1, 2)[vis])
+
+
+def resolve_qdd_target(target: str, noise_qd: float) -> str:
+    """``"auto"`` -> ``"smoothed"`` when the velocity sensor is declared noisy (``sim.noise.qd > 0``;
+    for a real robot: its velocity noise), else ``"finite_difference"`` (noiseless velocities: the
+    shortest window has the least bias); other values unchanged."""
+    if target != "auto":
+        return target
+    return "smoothed" if noise_qd > 0 else "finite_difference"
 
 
 def flush_updates(st: StreamState, g_v, h, kinds) -> dict:
@@ -188,6 +214,11 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
     every_log = max(1, round(cfg.log_period / dt))
 
     st = StreamState()
+    smoother = None
+    qdd_target = resolve_qdd_target(s.qdd_target, cfg.sim.noise.qd)
+    if qdd_target == "smoothed":
+        from torch_aif.learners.smoothing import WindowedAcceleration
+        smoother = WindowedAcceleration(dt, s.qdd_window, arm.q_lower, arm.q_upper)
     path = Recorder()     # arm 0's exploration path (Fig. 3)
     evals = Recorder()    # held-out nMSE over time
     obs = sim.reset()
@@ -199,6 +230,8 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
         g_v.load_state_dict(ckpt["g_v"])
         h.load_state_dict(ckpt["h"])
         st.load_state_dict(ckpt["stream"])
+        if smoother is not None:
+            smoother.load_state_dict(ckpt["smoother"])
         path.load_state_dict(ckpt["path"])
         evals.load_state_dict(ckpt["evals"])
         torch.set_rng_state(ckpt["torch_rng"])
@@ -208,7 +241,8 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
 
     def checkpoint():
         run.save({"step": k, "sim": sim.get_state(), "osc": osc.get_state(), "g_v": g_v.state_dict(),
-                  "h": h.state_dict(), "stream": st.state_dict(), "path": path.state_dict(),
+                  "h": h.state_dict(), "stream": st.state_dict(),
+                  "smoother": None if smoother is None else smoother.state_dict(), "path": path.state_dict(),
                   "evals": evals.state_dict(), "torch_rng": torch.get_rng_state(), "obs": obs_dict(obs),
                   "kinds": dict(kinds), "n_dof": n, "dtype": cfg.dtype})
 
@@ -220,9 +254,11 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
             tau = osc.step(obs.q, obs.qd)
             obs = sim.step(tau)
             k += 1
+            if smoother is not None:
+                smoother.push(obs.q, obs.qd, obs.tau)
             # the sample for step k-1 needs qd at k: stream it now
             if (k - 1) % every_sample == 0 and k >= 2:
-                stream_sample(st, obs, dt, s.qdd_target, arm.q_lower, arm.q_upper)
+                stream_sample(st, obs, dt, qdd_target, arm.q_lower, arm.q_upper, smoother=smoother)
             st.prev2, st.prev = st.prev, StreamState.snap(obs)
             if k % every_update == 0:
                 stats = flush_updates(st, g_v, h, kinds)
@@ -246,7 +282,7 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
     ev = evals.stack()
     metrics = {
         "experiment": "learn", "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
-        "sim_time_s": total * dt, "samples_h": int(getattr(h, "n_seen", torch.tensor(0))),
+        "sim_time_s": total * dt, "qdd_target": qdd_target, "samples_h": int(getattr(h, "n_seen", torch.tensor(0))),
         "samples_g_v": int(getattr(g_v, "n_seen", torch.tensor(0))),
         "nmse_h": final["nmse_h"], "nmse_g_v": final["nmse_g_v"],
         "eval_t": ev["t"].tolist() if ev else [], "eval_nmse_h": ev["nmse_h"].tolist() if ev else [],
@@ -335,12 +371,20 @@ def enable_readout(h, online) -> None:
                                     online.readout_ridge)
 
 
+ONLINE_QDD_TARGETS = ("smoothed", "finite_difference")
+
+
 class OnlineH:
     """Keeps learning ``h`` from the agent's own stream while it acts (reach, adapt).
 
-    Every ``sample_period`` one sample per arm (sensed ``q, qd``, mean applied torque, central
-    difference ``qdd``; none at a joint stop), every ``update_period`` an ``h.update`` with the
-    samples since the last one. ``step(obs)`` is called once per simulator step *after* it;
+    Every ``sample_period`` one sample per arm, every ``update_period`` an ``h.update`` with the
+    samples since the last one. ``qdd_target`` says how a sample is made from the sensed stream:
+    ``"smoothed"`` (the experiments' choice with noisy velocities, :func:`resolve_qdd_target`): the local-regression estimate of
+    :class:`~torch_aif.learners.smoothing.WindowedAcceleration` over ``qdd_window`` s (slope of a
+    line fitted to the sensed velocity, torque averaged with the matching kernel, state at the
+    window's centre: the target noise is ~74x smaller than the central difference's at 50 ms and
+    1 kHz, for a delay of half the window); ``"finite_difference"``: sensed ``q, qd``, mean applied
+    torque, central difference ``qdd`` (default; best with noiseless velocities). None at a joint stop. ``step(obs)`` is called once per simulator step *after* it;
     ``step`` returns the samples just handed to ``h`` (``X, Y``) or ``None``. Its state is a dict
     of tensors and lists (checkpointable).
 
@@ -352,8 +396,15 @@ class OnlineH:
     """
 
     def __init__(self, h, dt: float, sample_period: float, update_period: float, q_lower, q_upper,
-                 new_fraction=None, steps_per_update=None, change=None):
+                 new_fraction=None, steps_per_update=None, change=None, qdd_target: str = "finite_difference",
+                 qdd_window: float = 0.05):
+        from torch_aif.learners.smoothing import WindowedAcceleration
+        if qdd_target not in ONLINE_QDD_TARGETS:
+            raise ValueError(f"OnlineH: qdd_target must be one of {ONLINE_QDD_TARGETS}, got {qdd_target!r}")
         self.h, self.dt = h, dt
+        self.qdd_target = qdd_target
+        self.smoother = (WindowedAcceleration(dt, qdd_window, q_lower, q_upper)
+                         if qdd_target == "smoothed" else None)
         set_learner_knobs(h, new_fraction=new_fraction, steps_per_update=steps_per_update)
         self.every_sample = max(1, round(sample_period / dt))
         self.every_update = max(self.every_sample, round(update_period / dt))
@@ -380,8 +431,11 @@ class OnlineH:
 
     def step(self, obs, before_update=None):
         self.k += 1
+        if self.smoother is not None:
+            self.smoother.push(obs.q, obs.qd, obs.tau)
         if (self.k - 1) % self.every_sample == 0 and self.k >= 2:
-            stream_sample(self.st, obs, self.dt, "finite_difference", self.q_lower, self.q_upper)
+            stream_sample(self.st, obs, self.dt, self.qdd_target, self.q_lower, self.q_upper,
+                          smoother=self.smoother)
         self.st.prev2, self.st.prev = self.st.prev, StreamState.snap(obs)
         out = None
         if self.k % self.every_update == 0:
@@ -408,16 +462,29 @@ class OnlineH:
 
     def state_dict(self) -> dict:
         return {"k": self.k, "stream": self.st.state_dict(), "changes": list(self.changes),
+                "smoother": None if self.smoother is None else self.smoother.state_dict(),
                 "y_stats": list(self.y_stats),
                 "change": None if self.change is None else self.change.state_dict()}
 
     def load_state_dict(self, d) -> None:
         self.k = int(d["k"])
         self.st.load_state_dict(d["stream"])
+        if self.smoother is not None and d.get("smoother") is not None:
+            self.smoother.load_state_dict(d["smoother"])
         self.changes = list(d.get("changes", []))
         self.y_stats = list(d.get("y_stats", [0.0, None, None]))
         if self.change is not None and d.get("change") is not None:
             self.change.load_state_dict(d["change"])
+
+
+def make_online_h(h, online, dt: float, arm, noise_qd: float) -> OnlineH:
+    """The :class:`OnlineH` of the ``online`` config (reach, adapt), readout mode switched on if
+    set; ``online.qdd_target=auto`` resolved from the velocity noise ``noise_qd``."""
+    out = OnlineH(h, dt, online.sample_period, online.update_period, arm.q_lower, arm.q_upper,
+                  online.new_fraction, online.steps_per_update, make_change_detector(online),
+                  resolve_qdd_target(online.qdd_target, noise_qd), online.qdd_window)
+    enable_readout(h, online)
+    return out
 
 
 def make_change_detector(online):

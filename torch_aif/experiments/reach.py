@@ -18,7 +18,7 @@ import torch
 from . import figures
 from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
 from .config import ConfigError
-from .learn import OnlineH, enable_readout, make_change_detector, obtain_models
+from .learn import make_online_h, obtain_models
 from .perceive import _Obs, _obs_dict, belief_scalars
 from .runs import Recorder, Run, progress
 
@@ -138,10 +138,7 @@ def run_reach(cfg, run_dir=None) -> dict:
 
     online = None
     if cfg.learn_online and cfg.h.kind != "analytic":
-        online = OnlineH(h, dt, cfg.online.sample_period, cfg.online.update_period, arm.q_lower, arm.q_upper,
-                         cfg.online.new_fraction, cfg.online.steps_per_update,
-                         make_change_detector(cfg.online))
-        enable_readout(h, cfg.online)
+        online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd)
     total = max(1, round(cfg.duration / dt))
     every_log = max(1, round(cfg.log_period / dt))
     every_ckpt = max(1, round(cfg.checkpoint_period / dt))
@@ -215,7 +212,8 @@ def run_reach(cfg, run_dir=None) -> dict:
     success = final_err < tol
     reached_t = t_in[success]
     metrics = {
-        "experiment": "reach", "goal_kind": kind, "learn_online": online is not None, "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
+        "experiment": "reach", "goal_kind": kind, "learn_online": online is not None,
+        "online_qdd_target": None if online is None else online.qdd_target, "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
         "n_goals": B, "tolerance": tol, "duration_s": total * dt,
         "success_fraction": float(success.double().mean()), "n_success": int(success.sum()),
         "final_error_mean": float(final_err.mean()), "final_error_max": float(final_err.max()),

@@ -353,7 +353,10 @@ class LearnSettings:
     batch: int = 8                           # arms explored in parallel
     sample_period: float = 0.01              # s between streamed samples (per arm)
     update_period: float = 0.05              # s between learner updates
-    qdd_target: str = "finite_difference"    # finite_difference | true
+    # auto: smoothed if sim.noise.qd > 0 else finite_difference | finite_difference (central
+    # difference) | smoothed (local fit over qdd_window s, learners.smoothing) | true (simulator's)
+    qdd_target: str = "auto"
+    qdd_window: float = 0.05                 # smoothed: s of the local fit (learners.smoothing)
     eval_period: float = 5.0                 # s between held-out evaluations
     heldout_duration: float = 10.0           # s of held-out trajectory (other seed)
     heldout_seed_offset: int = 1000
@@ -364,7 +367,8 @@ class LearnSettings:
         ge(prefix, "batch", self.batch, 1)
         for k in ("sample_period", "update_period", "eval_period", "heldout_duration"):
             gt0(prefix, k, getattr(self, k))
-        one_of(prefix, "qdd_target", self.qdd_target, ("finite_difference", "true"))
+        one_of(prefix, "qdd_target", self.qdd_target, ("auto", "finite_difference", "smoothed", "true"))
+        gt0(prefix, "qdd_window", self.qdd_window)
 
 
 # ---------------------------------------------------------------------------- agent
@@ -516,6 +520,13 @@ class OnlineLearning:
     sample_period: float = 0.01
     update_period: float = 0.05
     recent_window: float = 2.0               # s of recent samples the h error is measured on
+    # how a sample's qdd is made from the sensed stream (learn.OnlineH): smoothed = slope of a
+    # line fitted to the sensed velocity over qdd_window s (learners.smoothing.WindowedAcceleration;
+    # target noise / velocity noise = 1 / (dt sqrt(S)), 9.5 /s at 50 ms and 1 kHz), or
+    # finite_difference = central difference (noise x 1 / (sqrt(2) dt) = 707 /s at 1 kHz);
+    # auto = smoothed when sim.noise.qd > 0, else finite_difference
+    qdd_target: str = "auto"
+    qdd_window: float = 0.05
     # while acting, optionally override the learner's own mix of new vs replayed samples and
     # its optimiser steps per update (mlp: MLPPredictor.new_fraction / steps_per_update)
     new_fraction: Optional[float] = None
@@ -540,6 +551,8 @@ class OnlineLearning:
                   "change_window", "change_min_baseline", "change_holdoff"):
             gt0(prefix, k, getattr(self, k))
         ge0(prefix, "readout_window", self.readout_window)
+        one_of(prefix, "qdd_target", self.qdd_target, ("auto", "smoothed", "finite_difference"))
+        gt0(prefix, "qdd_window", self.qdd_window)
         if self.change_factor != 0 and not self.change_factor > 1:
             raise ConfigError(f"{prefix}change_factor: must be 0 (off) or > 1, got {self.change_factor}")
         if self.new_fraction is not None and not 0.0 <= self.new_fraction <= 1.0:
