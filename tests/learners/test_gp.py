@@ -303,3 +303,29 @@ def test_forgetting_replaces_contradicted_stale_points():
     assert int(fresh.stale_before) == 0
     with pytest.raises(ValueError, match="forget_corr"):
         GPPredictor(2, 2, forget_corr=1.5)
+
+
+def test_refit_failures_are_numerical_only_counted_and_harmless(monkeypatch):
+    # a numerical failure of the marginal likelihood (non-PD kernel matrix) is caught, counted in
+    # update()'s refit_failures and leaves the hyper-parameters as they were; any other exception
+    # (a bug) propagates instead of silently turning refits off
+    from linear_operator.utils.errors import NotPSDError
+    p = GPPredictor(2, 2, refit_every=0).double()   # no scheduled refits: only the calls below
+    stream(p, 200, 0)
+    before = {k: v.clone() for k, v in p.covar_module.state_dict().items()}
+
+    def not_psd(self, *a, **k):
+        raise NotPSDError("simulated: matrix not positive definite")
+    monkeypatch.setattr(gpytorch.mlls.ExactMarginalLogLikelihood, "forward", not_psd)
+    assert math.isnan(p.refit())
+    assert int(p.n_refit_failures) == 1
+    for k, v in p.covar_module.state_dict().items():
+        torch.testing.assert_close(v, before[k])
+    x = uniform(5, 9)
+    assert p.update(x, target(x))["refit_failures"] == 1.0
+
+    def bug(self, *a, **k):
+        raise TypeError("simulated bug")
+    monkeypatch.setattr(gpytorch.mlls.ExactMarginalLogLikelihood, "forward", bug)
+    with pytest.raises(TypeError, match="simulated bug"):
+        p.refit()

@@ -97,7 +97,14 @@ import warnings
 import gpytorch
 import torch
 
+from linear_operator.utils.errors import NanError, NotPSDError
+from linear_operator.utils.warnings import NumericalWarning
+
 from torch_aif.learners.base import Predictor, RunningNormalizer
+
+#: the numerical failures a hyper-parameter refit can meet (a kernel matrix that is not positive
+#: definite or has NaNs, a failed Cholesky); anything else is a bug and propagates
+REFIT_ERRORS = (NotPSDError, NanError, torch.linalg.LinAlgError)
 
 _KERNELS = ("rbf", "matern52")
 _EVICTIONS = ("loo", "fifo")
@@ -211,7 +218,8 @@ class GPPredictor(Predictor):
       see the README's adaptation table).
 
     ``update`` returns, besides the base's ``n``, ``rejected``, ``n_seen``: ``inserted``,
-    ``evicted``, ``refits`` (this call), ``support`` (size now), and the mean ``noise``,
+    ``evicted``, ``refits`` (this call), ``support`` (size now), ``refit_failures`` (refits so far
+    in which an evaluation failed numerically, :data:`REFIT_ERRORS`), and the mean ``noise``,
     ``lengthscale``, ``outputscale`` over outputs (normalised units). Also:
     :meth:`predict_var` (posterior variance), :meth:`refit`, :meth:`recompute`.
     """
@@ -307,6 +315,9 @@ class GPPredictor(Predictor):
         self.register_buffer("n_inserted", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_evicted", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_refits", torch.zeros((), dtype=torch.long))
+        # refits in which some MLL evaluation failed numerically (REFIT_ERRORS; the best values
+        # seen were kept); returned by update() as refit_failures
+        self.register_buffer("n_refit_failures", torch.zeros((), dtype=torch.long))
         self.register_buffer("next_refit", torch.tensor(refit_first, dtype=torch.long))
         self.register_buffer("next_refit_seen", torch.tensor(max(warmup, 1), dtype=torch.long))
         self.register_buffer("inserted_at_refit", torch.zeros((), dtype=torch.long))
@@ -645,29 +656,32 @@ class GPPredictor(Predictor):
             opt = torch.optim.LBFGS(gp.parameters(), lr=1.0, max_iter=steps,
                                     line_search_fn="strong_wolfe")
             good = {k: v.clone() for k, v in gp.state_dict().items()}
-            best = [math.inf]
+            best, failed = [math.inf], [0]
 
             def closure():
                 opt.zero_grad()
                 try:
                     loss = -mll(gp(tx), yn).sum()
-                except Exception:  # NotPSDError and friends: make the line search back off
+                except REFIT_ERRORS:  # a non-PD / NaN kernel matrix: make the line search back off
+                    failed[0] += 1
                     return torch.tensor(math.inf, dtype=torch.float64)
                 if torch.isfinite(loss):
                     loss.backward()
-                    if float(loss) < best[0]:
-                        best[0] = float(loss)
+                    if float(loss.detach()) < best[0]:
+                        best[0] = float(loss.detach())
                         good.update({k: v.detach().clone() for k, v in gp.state_dict().items()})
                 return loss
 
             with torch.enable_grad(), gpytorch.settings.max_cholesky_size(10 ** 7), \
                     warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # jitter warnings; failures are handled above
+                warnings.simplefilter("ignore", NumericalWarning)  # added jitter; failures counted below
                 try:
                     opt.step(closure)
-                except Exception:
-                    pass  # a failed line search keeps the best values seen
-            value = -best[0] / self.out_features
+                except REFIT_ERRORS:
+                    failed[0] += 1  # a failed line search keeps the best values seen
+            if failed[0]:
+                self.n_refit_failures += 1
+            value = -best[0] / self.out_features if math.isfinite(best[0]) else float("nan")  # nan: all failed
             gp.load_state_dict(good)
             with torch.no_grad():
                 self.covar_module.load_state_dict(cov.state_dict())
@@ -740,7 +754,8 @@ class GPPredictor(Predictor):
             self._build_pred_cache()
         ls, s2, noise = self._w["ls"], self._w["s2"], self._w["noise"]
         return dict(inserted=float(inserted), evicted=float(evicted), refits=float(refits),
-                    support=float(self.n_support), noise=float(noise.mean()),
+                    support=float(self.n_support), refit_failures=float(self.n_refit_failures),
+                    noise=float(noise.mean()),
                     lengthscale=float(ls.mean()), outputscale=float(s2.mean()))
 
     # ------------------------------------------------------------------ module plumbing
