@@ -9,8 +9,9 @@ path) and the chosen models (``predictor=analytic`` by default):
   ``goal.margin_fraction`` (10 % by default) at each end, ``duration`` s, success within 0.01 rad;
 * ``reach_image``: ``image_goals`` random image goals (images of such joint goals), within 2 px.
 
-Learned models (``predictor=mlp|gp``) are learned once per robot with the ``learn`` settings of
-``configs/reach.yaml`` and shared by both reach stages (``pretrained=``).
+Learned models (``predictor=mlp|gp``) are learned once per robot by a ``learn`` run
+(``configs/learn.yaml``: 32 arms x 10 s; the overrides of its groups, ``sim=noisy`` among them,
+apply to it too) and shared by both reach stages (``pretrained=``).
 Every stage is an ordinary run under ``<out>/runs/`` (resumable); the small files that the README
 quotes are copied to ``<out>/<robot>/<stage>.json`` (metrics) and ``<out>/<robot>/body.json``,
 and the table to ``<out>/table.md`` and ``<out>/summary.json``.
