@@ -1,4 +1,5 @@
 """Atomic checkpoints and resume after SIGKILL (a real subprocess, killed mid-run)."""
+import pickle
 import json
 import os
 import signal
@@ -45,7 +46,7 @@ def test_checkpoint_loads_weights_only(tmp_path):
     assert load_checkpoint(p)["nested"]["a"] == [1, 2.5, "s", None]
 
     torch.save({"x": _NotAllowed()}, p)
-    with pytest.raises(Exception):                # weights_only refuses arbitrary objects
+    with pytest.raises(pickle.UnpicklingError, match="weights_only"):   # refuses arbitrary objects
         load_checkpoint(p)
 
 

@@ -1,4 +1,5 @@
 """MLPPredictor specifics: options, frozen normalisation, replay mixing, continued training."""
+import math
 import pytest
 import torch
 
@@ -82,8 +83,12 @@ def test_dtype_move_keeps_training():
     p = MLPPredictor(3, 2, steps_per_update=2)
     p.update(x[:200], y[:200])
     p = p.double()
+    w0 = [t.detach().clone() for t in p.parameters()]
     stats = p.update(x[200:].double(), y[200:].double())
-    assert p(x.double()).dtype == torch.float64 and stats["loss"] == stats["loss"]
+    assert p(x.double()).dtype == torch.float64 and math.isfinite(stats["loss"])
+    # the moved model did train: its weights, now float64, changed
+    assert all(t.dtype == torch.float64 for t in p.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(w0, p.parameters()))
 
 
 def test_new_fraction_one_trains_on_newest_only():

@@ -2,7 +2,9 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -24,7 +26,20 @@ def test_explore_end_to_end(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert list((run / "tb").glob("events.out.tfevents.*"))
     metrics = json.loads((run / "metrics.json").read_text())
-    assert metrics["steps"] == 500 and 0.0 <= metrics["grid_fraction"] <= 1.0
+    assert metrics["steps"] == 500
+    # the coverage recomputed independently from the saved trajectory (numpy, every step): the
+    # share of the 10 x 10 cells of the URDF box that q visited (1 s visits some, not all)
+    with np.load(run / "trajectory.npz") as z:
+        q = z["q"]
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    import torch_aif.robot as robot
+    arm = robot.Arm.from_urdf(robot.DEFAULT_URDF)
+    lo, hi = arm.q_lower.double().numpy(), arm.q_upper.double().numpy()   # finite on this arm
+    bins = cfg["coverage_bins"]
+    cells = np.clip(np.floor((q - lo) / (hi - lo) * bins).astype(int), 0, bins - 1)
+    expected = len({tuple(c) for c in cells}) / bins ** 2
+    assert 0.0 < expected < 1.0
+    assert metrics["grid_fraction"] == pytest.approx(expected)
     assert "duration: 1.0" in (run / "config.yaml").read_text()
     out = capsys.readouterr().out
     assert str(png) in out and str(run / "tb") in out
