@@ -34,6 +34,23 @@ def _traj(d):
         return {k: z[k] for k in z.files}
 
 
+def _crash_at_checkpoint(n, monkeypatch, experiment, out, *args):
+    """Run ``experiment`` as ``name=crash`` and kill it (KeyboardInterrupt) right after its n-th
+    checkpoint was written."""
+    from torch_aif.experiments import runs
+    real_save, calls = runs.Run.save, []
+
+    def crashing_save(self, state):
+        real_save(self, state)
+        calls.append(state["step"])
+        if len(calls) == n:
+            raise KeyboardInterrupt("simulated crash")
+    monkeypatch.setattr(runs.Run, "save", crashing_save)
+    with pytest.raises(KeyboardInterrupt):
+        _run(experiment, out, *args, name="crash")
+    monkeypatch.undo()
+
+
 @pytest.fixture(scope="module")
 def learned(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
@@ -57,18 +74,7 @@ def test_learn_with_smoothed_targets_resumes_exactly(tmp_path, monkeypatch):
     args = [*MLP, "learn.qdd_target=smoothed", "learn.qdd_window=0.02", "checkpoint_period=0.05"]
     d, m = _run("learn", tmp_path, *args, name="ref")
     assert m["samples_h"] > 0 and np.isfinite(m["nmse_h"]) and m["qdd_target"] == "smoothed"
-    from torch_aif.experiments import runs
-    real_save, calls = runs.Run.save, []
-
-    def crashing_save(self, state):
-        real_save(self, state)
-        calls.append(state["step"])
-        if len(calls) == 2:
-            raise KeyboardInterrupt("simulated crash")
-    monkeypatch.setattr(runs.Run, "save", crashing_save)
-    with pytest.raises(KeyboardInterrupt):
-        _run("learn", tmp_path, *args, name="crash")
-    monkeypatch.undo()
+    _crash_at_checkpoint(2, monkeypatch, "learn", tmp_path, *args)
     assert torch.load(tmp_path / "learn" / "crash" / "checkpoint.pt", weights_only=True)["smoother"]["count"] > 0
     d2, m2 = _run("learn", tmp_path, *args, name="crash")
     for k in ("samples_h", "nmse_h", "nmse_g_v", "eval_nmse_h"):
@@ -161,18 +167,7 @@ def test_adapt_and_crash_resume(tmp_path, learned, monkeypatch):
     assert (d / "fig_adapt.png").is_file()
 
     # crash right after the second checkpoint (the payload is attached by then), then resume
-    from torch_aif.experiments import runs
-    real_save, calls = runs.Run.save, []
-
-    def crashing_save(self, state):
-        real_save(self, state)
-        calls.append(state["step"])
-        if len(calls) == 3:
-            raise KeyboardInterrupt("simulated crash")
-    monkeypatch.setattr(runs.Run, "save", crashing_save)
-    with pytest.raises(KeyboardInterrupt):
-        _run("adapt", tmp_path, *args, name="crash")
-    monkeypatch.undo()
+    _crash_at_checkpoint(3, monkeypatch, "adapt", tmp_path, *args)
     d2, m2 = _run("adapt", tmp_path, *args, name="crash")
     for k in m:
         if k != "wall_time_s":
