@@ -16,4 +16,7 @@ goal_form: attractor
 goal_precision: 0.01
 goal_kp: 25.0
 goal_kd: 10.0
+goal_ki: 1.0         # integral action of a joint goal [1/s] (0 = off): removes the b / goal_kp error a biased h leaves
+goal_i_band: 0.15    # [rad] a joint integrates only this close to its goal
+goal_i_max: 0.2      # [rad] clamp of the integral offset
 torque_limit: null   # null = the URDF effort limits

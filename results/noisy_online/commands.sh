@@ -9,7 +9,8 @@ L="learn.duration=5 learn.eval_period=1.0 learn.heldout_duration=3.0"
 python train/learn.py predictor=gp $N $L learn.qdd_target=finite_difference name=noisy_gp
 python train/learn.py predictor=gp $N $L learn.qdd_target=smoothed name=noisy_gp_sm
 python train/learn.py predictor=mlp $N $L learn.qdd_target=smoothed name=noisy_mlp_sm
-R="agent=noisy goal.n_random=10 figures=false"
+# the rows measured before the goal's integral action existed: agent.goal_ki=0 reproduces them
+R="agent=noisy goal.n_random=10 figures=false agent.goal_ki=0"
 python train/reach.py predictor=analytic $N $R name=noisy_analytic
 python train/reach.py predictor=gp $N $R pretrained=runs/learn/noisy_gp learn_online=false name=noisy_gp_off
 python train/reach.py predictor=gp $N $R pretrained=runs/learn/noisy_gp online.qdd_target=finite_difference name=noisy_gp_fd
@@ -20,11 +21,16 @@ python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm lea
 python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm online.qdd_target=finite_difference name=noisy_mlp_sm_fd
 python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed name=noisy_mlp_sm
 python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed duration=10 name=noisy_mlp_sm_long10
-python train/adapt.py predictor=mlp $N agent=noisy pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed name=noisy_mlp_sm
-python train/adapt.py predictor=mlp $N agent=noisy pretrained=runs/learn/noisy_mlp_sm online.qdd_target=finite_difference name=noisy_mlp_fd
+python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed name=noisy_mlp_sm
+python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 pretrained=runs/learn/noisy_mlp_sm online.qdd_target=finite_difference name=noisy_mlp_fd
+# the default agent: integral action of the joint goal (agent.goal_ki=1, band 0.15 rad)
+R="agent=noisy goal.n_random=10 figures=false"
+python train/reach.py predictor=gp $N $R pretrained=runs/learn/noisy_gp_sm name=noisy_gp_sm_ki
+python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm name=noisy_mlp_sm_ki15
 mkdir -p results/noisy_online/default
 for r in learn/noisy_gp learn/noisy_gp_sm learn/noisy_mlp_sm reach/noisy_analytic reach/noisy_gp_off reach/noisy_gp_fd \
          reach/noisy_gp_smooth reach/noisy_gp_sm_off reach/noisy_gp_sm_smooth reach/noisy_mlp_sm_off reach/noisy_mlp_sm_fd \
-         reach/noisy_mlp_sm reach/noisy_mlp_sm_long10 adapt/noisy_mlp_sm adapt/noisy_mlp_fd; do
+         reach/noisy_mlp_sm reach/noisy_mlp_sm_long10 adapt/noisy_mlp_sm adapt/noisy_mlp_fd \
+         reach/noisy_gp_sm_ki reach/noisy_mlp_sm_ki15; do
   cp "runs/$r/metrics.json" "results/noisy_online/default/${r//\//_}.json"
 done

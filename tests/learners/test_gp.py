@@ -324,6 +324,12 @@ def test_refit_failures_are_numerical_only_counted_and_harmless(monkeypatch):
     x = uniform(5, 9)
     assert p.update(x, target(x))["refit_failures"] == 1.0
 
+    # a checkpoint written before the counter existed still loads (as no failures)
+    old = {k: v for k, v in p.state_dict().items() if k != "n_refit_failures"}
+    q = GPPredictor(2, 2, refit_every=0).double()
+    q.load_state_dict(old)
+    assert int(q.n_refit_failures) == 0
+
     def bug(self, *a, **k):
         raise TypeError("simulated bug")
     monkeypatch.setattr(gpytorch.mlls.ExactMarginalLogLikelihood, "forward", bug)

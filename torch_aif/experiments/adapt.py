@@ -23,7 +23,8 @@ import time
 import torch
 
 from . import figures
-from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
+from .build import (agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state,
+                    load_goal_state, torch_dtype)
 from .learn import make_online_h, obtain_models
 from .perceive import _Obs, _obs_dict, free_energy_scalars
 from .reach import home_posture, random_joint_goals
@@ -86,6 +87,8 @@ def run_adapt(cfg, run_dir=None) -> dict:
         obs = _Obs(**ckpt["obs"])
         torch.set_rng_state(ckpt["torch_rng"])
     agent.set_goal(q_star=goals[min(k // k_goal, n_goals - 1)][None])
+    if ckpt is not None and "sim" in ckpt:
+        load_goal_state(agent, ckpt["agent"])       # the goal's integral offset, as it was
     run.open_writer(k)
 
     def prequential(X, Y):

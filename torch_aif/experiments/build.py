@@ -249,10 +249,20 @@ def body_extras(agent=None, osc_options=None) -> dict:
 def agent_state(agent) -> dict:
     """Everything of the agent a checkpoint needs (belief, action, flags, step counter)."""
     s = agent.state
-    return {"fields": list(s._fields), "values": [x.clone() for x in s], "steps": int(agent._steps)}
+    offsets = [None if getattr(g, "offset", None) is None else g.offset.clone() for g in agent.goals]
+    return {"fields": list(s._fields), "values": [x.clone() for x in s], "steps": int(agent._steps),
+            "goal_offsets": offsets}
 
 
 def load_agent_state(agent, d: dict) -> None:
     from torch_aif.inference import AgentState
     agent.state = AgentState(*[x.clone() for x in d["values"]])
     agent._steps = int(d["steps"])
+    load_goal_state(agent, d)
+
+
+def load_goal_state(agent, d: dict) -> None:
+    """Restore the goals' own state (a joint goal's integral offset) into the goals set now."""
+    for g, o in zip(agent.goals, d.get("goal_offsets", [])):
+        if o is not None and getattr(g, "offset", None) is not None:
+            g.offset.copy_(o)

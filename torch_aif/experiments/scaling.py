@@ -55,7 +55,8 @@ arm's measurement, :data:`REFERENCE`):
   more than on the default arm).
 * ``torque_limit``: the body's effort limits (when the base config has none and all are finite).
 
-Kept: ``goal_kp, goal_kd`` (see ``accel_ratio``); ``p_q, p_qd`` (rad units: they describe the
+Kept: ``goal_kp, goal_kd`` (see ``accel_ratio``), ``goal_ki, goal_i_band, goal_i_max`` (1/s and
+rad: the goal's own dynamics, not the body's); ``p_q, p_qd`` (rad units: they describe the
 encoders, not the body); ``k0, k1`` (the sensor terms' stiffness ``dt k0 p_q`` does not depend on
 the body); ``image_damping`` (already relative to ``tr(J J^T) / 2``); ``dt`` and the numerics (the
 rule assumes the base config's ``dt``, 1 ms: the stability products scale with ``dt``).

@@ -62,7 +62,10 @@ class AgentConfig(CountsChanges):
     per rad^2 for joint goals, per px^2 for image goals); ``image_damping`` relative damping of the
     pseudo-inverse of ``J_gv``; ``image_null_gain`` the null-space pull toward a rest posture of an
     image goal on a redundant arm (``set_goal(v_star=..., rest=...)``; 1 = the joint attractor's
-    dynamics in the null space; no effect without ``rest`` or when ``n <= d_v``).
+    dynamics in the null space; no effect without ``rest`` or when ``n <= d_v``). Integral action
+    of a joint goal (:class:`JointGoal`): ``goal_ki`` [1/s] (0 = off), ``goal_i_band`` [rad] (only
+    joints that close to their goal integrate), ``goal_i_max`` [rad] (clamp of the offset): it
+    removes the steady-state error ``b / goal_kp`` a biased learned ``h`` leaves.
 
     Numerics: ``jvp`` in ``forward | reverse`` (see ``model_jvp``); ``divergence`` in
     ``flag | raise``, ``f_max`` threshold on F, ``check_every`` steps between checks when raising.
@@ -93,6 +96,9 @@ class AgentConfig(CountsChanges):
     goal_kp: float = 25.0
     goal_kd: float = 10.0
     static_goal_precision: float = 1.0
+    goal_ki: float = 1.0
+    goal_i_band: float = 0.15
+    goal_i_max: float = 0.2
     image_damping: float = 1e-3
     image_null_gain: float = 1.0
     jvp: str = "reverse"
@@ -124,7 +130,8 @@ class AgentConfig(CountsChanges):
             if not (getattr(self, name) > 0):
                 bad(name, "must be > 0")
         for name in ("p_q", "p_qd", "p_v", "p_vd", "p_h", "gn_gain", "gn_damping", "k_a",
-                     "sensory_c", "dt_a", "image_damping", "image_null_gain"):
+                     "sensory_c", "dt_a", "image_damping", "image_null_gain", "goal_ki", "goal_i_band",
+                     "goal_i_max"):
             v = getattr(self, name)
             if not (v >= 0) or v == float("inf"):
                 bad(name, "must be finite and >= 0 (0 turns it off)")
@@ -291,7 +298,7 @@ class ActiveInferenceAgent(nn.Module):
             self._limit = None
         self.state = AgentState(mu0.detach().clone(), *parts,
                                 torch.zeros(mu0.shape[:-1], dtype=torch.bool, device=mu0.device))
-        self.goals = tuple(g.to(mu0) for g in self.goals)
+        self.goals = tuple(g.to(mu0).prepare(mu0) for g in self.goals)
         self._last_F, self._last_terms, self._steps = None, {}, 0
 
     def _require_state(self) -> AgentState:
@@ -326,7 +333,8 @@ class ActiveInferenceAgent(nn.Module):
             q_star = torch.as_tensor(q_star)
             if state is not None:
                 self._check_target("q_star", q_star, state.mu.shape[-1])
-            goal = JointGoal(q_star, form, prec, c.goal_kp, c.goal_kd)
+            goal = JointGoal(q_star, form, prec, c.goal_kp, c.goal_kd, ki=c.goal_ki, band=c.goal_i_band,
+                             limit=c.goal_i_max)
         elif v_star is not None:
             v_star = torch.as_tensor(v_star)
             if state is not None:
@@ -343,7 +351,7 @@ class ActiveInferenceAgent(nn.Module):
         if not isinstance(goal, _Goal):
             raise TypeError(f"set_goal: goal must be a JointGoal/ImageGoal, got {type(goal).__name__}")
         if state is not None:
-            goal.to(state.mu)
+            goal.to(state.mu).prepare(state.mu)
         self.goals = (goal,)
 
     def _check_target(self, name, x, n):
@@ -390,6 +398,8 @@ class ActiveInferenceAgent(nn.Module):
     def _commit(self, new: AgentState, F: Tensor, terms: dict) -> Tensor:
         """Store the result of one step (state, F breakdown, counter, divergence check); return ``a``."""
         self.state = new
+        for g in self.goals:                      # the goals' own state (a joint goal's integral)
+            g.integrate(self.config.dt, new.mu)
         self._last_F, self._last_terms = F, terms
         self._steps += 1
         if self.config.divergence == "raise" and self._steps % self.config.check_every == 0:

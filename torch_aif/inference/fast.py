@@ -54,7 +54,9 @@ CONVENTIONS
 * Shapes as in :class:`ActiveInferenceAgent`: belief and action ``(..., n)``, observation fields
   ``q, qd (..., n)``, ``v, vd (..., d_v)``, ``visible (...)``.
 * One compiled graph per static key; a change compiles a new one (seconds), not an error.
-  Changing a goal's *target values* does not recompile; changing its form or gains does.
+  Changing a goal's *target values* does not recompile; changing its form or gains does. A
+  joint goal's integral offset (``JointGoal.offset``, moved in place after every step by
+  ``_commit``, as in the eager agent) is one of those inputs.
 * Validation (shapes, dtypes) runs eagerly with the library's own checks whenever the layout of
   the observation changes, so bad input raises the same ``ValueError``/``TypeError`` as the eager
   agent; NaN samples are dropped inside the compiled graph exactly as in the eager one.

@@ -335,6 +335,8 @@ class GPPredictor(Predictor):
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # checkpoints written before forget_samples existed: nothing stale
         state_dict.setdefault(prefix + "stale_before", torch.zeros((), dtype=torch.long))
+        # ... and before refit failures were counted: none counted
+        state_dict.setdefault(prefix + "n_refit_failures", torch.zeros((), dtype=torch.long))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ------------------------------------------------------------------ hyper-parameters
