@@ -110,6 +110,11 @@ def test_fast_equals_eager_float64(run64):
     # the run really exercised the action path (not a trivially zero action), stayed finite
     assert rows[-1][0].abs().max() > 1e-3
     assert torch.isfinite(fast.state.mu).all() and not fast.diverged.any()
+    # the joint goal's integral offset (an input of the compiled step, moved after each step)
+    # ran too: joint 1 starts 0.1 rad from its goal, inside the band
+    off_e, off_f = eager.goals[0].offset, fast.goals[0].offset
+    assert off_f is not off_e and bool((off_e[..., 0] != 0).all())
+    torch.testing.assert_close(off_f, off_e, rtol=1e-10, atol=1e-12)
 
 
 def test_fast_equals_eager_float32(run32):
