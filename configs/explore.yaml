@@ -1,5 +1,11 @@
 # train/explore.py: the paper's Fig. 3, an arm (default: the default arm) driven by the Matsuoka oscillator.
-# Schema: torch_aif/experiments/schemas_explore.py (ExploreConfig). Override with key=value.
+# Schema: torch_aif/experiments/schemas_explore.py (ExploreConfig). Same command line as every script:
+#   python train/explore.py robot=panda duration=30 sim=noisy
+defaults:
+  - explore_schema
+  - robot: default
+  - sim: default
+  - _self_
 name: ""              # run directory runs/explore/<name>; "" = UTC timestamp
 out_dir: runs
 seed: 0
@@ -13,16 +19,6 @@ limit_margin: 0.05    # rad: "near a joint limit"
 tensorboard: true
 figures: true
 progress: false
-robot:
-  urdf: null          # null = torch_aif.robot.DEFAULT_URDF
-  ee_link: null
-  gravity: [0.0, 0.0, -9.81]
-sim:
-  dt: 0.001
-  integrator: semi_implicit_euler   # one forward-dynamics call per step (rk4: four)
-  noise: {q: 0.0, qd: 0.0, v: 0.0, vd: 0.0}
-  joint_limits: clamp
-  seed: null
 oscillator:
   seed_offset: 0
   scaled: true        # torch_aif.sim.scaled_exploration(arm): sized from the body, any arm

@@ -263,29 +263,20 @@ def test_zoo_robot_groups(robot, n_dof):
 
 
 # ---------------------------------------------------------------- one-line errors (issue 14)
-def test_yaml_syntax_error_is_one_line_exit_2(tmp_path, capsys):
+@pytest.mark.parametrize("experiment", ["reach", "explore"])
+def test_yaml_syntax_error_is_one_line_exit_2(tmp_path, capsys, experiment):
+    # every script (explore included) takes --config-dir / --config-name; a broken YAML is one line
+    import importlib
     import shutil
     from torch_aif.experiments import cli
-    from torch_aif.experiments.reach import run_reach
+    run_fn = getattr(importlib.import_module(f"torch_aif.experiments.{experiment}"), f"run_{experiment}")
     cdir = tmp_path / "configs"
     shutil.copytree(ROOT / "configs", cdir)
-    with open(cdir / "reach.yaml", "a") as fh:
+    with open(cdir / f"{experiment}.yaml", "a") as fh:
         fh.write("oops: [\n")
-    assert cli.main("reach", run_reach, [f"--config-dir={cdir}", f"out_dir={tmp_path}"]) == 2
+    assert cli.main(experiment, run_fn, [f"--config-dir={cdir}", f"out_dir={tmp_path}"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "reach.yaml:" in err and "YAML syntax error" in err, err
-
-
-def test_explore_yaml_syntax_error_is_one_line_exit_2(tmp_path, capsys):
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("train_explore_yaml", ROOT / "train" / "explore.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("name: [unclosed\n")
-    assert mod.main(["--config", str(bad)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "\n" not in err and err.startswith(f"error: {bad}:") and "YAML syntax error" in err, err
+    assert "\n" not in err and f"{experiment}.yaml:" in err and "YAML syntax error" in err, err
 
 
 @pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a CPU-only torch")

@@ -1,4 +1,3 @@
-import importlib.util
 import json
 from pathlib import Path
 
@@ -9,17 +8,15 @@ import yaml
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _explore():
-    spec = importlib.util.spec_from_file_location("train_explore", ROOT / "train" / "explore.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def _explore(argv):
+    """``train/explore.py argv`` in-process: the same command line as every script (cli.main)."""
+    from torch_aif.experiments import cli
+    from torch_aif.experiments.explore import run_explore
+    return cli.main("explore", run_explore, argv)
 
 
 def test_explore_end_to_end(tmp_path, capsys):
-    explore = _explore()
-    rc = explore.main(["--config", str(ROOT / "configs" / "explore.yaml"), "duration=1", "sim.dt=0.002",
-                       f"out_dir={tmp_path}", "name=t", "threads=0"])
+    rc = _explore(["duration=1", "sim.dt=0.002", f"out_dir={tmp_path}", "name=t", "threads=0"])
     assert rc == 0
     run = tmp_path / "explore" / "t"
     png = run / "fig3_exploration.png"
@@ -42,7 +39,7 @@ def test_explore_end_to_end(tmp_path, capsys):
     assert metrics["grid_fraction"] == pytest.approx(expected)
     assert "duration: 1.0" in (run / "config.yaml").read_text()
     out = capsys.readouterr().out
-    assert str(png) in out and str(run / "tb") in out
+    assert out.strip().splitlines()[-1].startswith(f"run dir: {run}")    # printed last, as by every script
     # the tensorboard file holds the q and tau scalars and the figure
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     acc = EventAccumulator(str(run / "tb"))
@@ -56,8 +53,7 @@ def test_explore_end_to_end(tmp_path, capsys):
 @pytest.mark.parametrize("override,key", [("duration=-1", "duration"), ("sim.integrator=euler", "sim.integrator"),
                                           ("bogus=1", "bogus"), ("oscillator.options.gainz=1", "oscillator.options.gainz")])
 def test_explore_config_errors_name_the_key(tmp_path, capsys, override, key):
-    explore = _explore()
-    rc = explore.main([override, f"out_dir={tmp_path}"])
+    rc = _explore([override, f"out_dir={tmp_path}"])
     assert rc == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and key in err and len(err.strip().splitlines()) == 1

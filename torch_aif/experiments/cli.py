@@ -97,6 +97,8 @@ def main(experiment: str, run_fn: Callable, argv: Sequence[str] | None = None) -
             _threads(cfg)
             metrics = run_fn(cfg)  # may raise ConfigError for checks that need the robot
             print(json.dumps(_scalar_metrics(metrics), indent=1, sort_keys=True))
+            if metrics.get("run_dir"):
+                print(f"run dir: {metrics['run_dir']}  (metrics.json, config.yaml, tb/, figures)")
             return 0
         jobs = expand_sweep(args.overrides)
         swept = [o.split("=", 1)[0].lstrip("+~") for i, o in enumerate(args.overrides)

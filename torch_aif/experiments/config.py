@@ -127,8 +127,9 @@ def register_schemas() -> None:
         return
     from hydra.core.config_store import ConfigStore
     from .schemas import SCHEMAS
+    from .schemas_explore import ExploreConfig
     cs = ConfigStore.instance()
-    for name, cls in SCHEMAS.items():
+    for name, cls in {**SCHEMAS, "explore": ExploreConfig}.items():
         cs.store(name=f"{name}_schema", node=cls)
     _REGISTERED = True
 

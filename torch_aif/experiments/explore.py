@@ -1,6 +1,6 @@
 """``explore``: the paper's Fig. 3, one arm driven by the Matsuoka oscillator.
 
-    python train/explore.py [--config configs/explore.yaml] [key=value ...]
+    python train/explore.py [--config-name explore] [--config-dir DIR] [key=value ...] [-m ...]
 
 Drives one arm with :class:`torch_aif.sim.MatsuokaOscillator` torques for ``duration`` s of
 simulated time and writes, into ``<out_dir>/explore/<name>/`` (``name`` empty = UTC timestamp):
@@ -114,6 +114,4 @@ def run_explore(cfg: ExploreConfig) -> dict:
                                  f"{100 * cov['near_limit_fraction']:.1f}% of the time within "
                                  f"{cfg.limit_margin:g} rad of a limit)")
     run_.figure("fig3/exploration", fig, steps, png="fig3_exploration.png")
-    metrics = run_.finish(metrics, trajectory=dict(t=t, q=Q, qd=QD, tau=TAU, p_ee=p_ee, v=v, visible=visible))
-    metrics["run_dir"] = str(run_.dir)
-    return metrics
+    return run_.finish(metrics, trajectory=dict(t=t, q=Q, qd=QD, tau=TAU, p_ee=p_ee, v=v, visible=visible))

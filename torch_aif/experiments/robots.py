@@ -63,11 +63,10 @@ def _row(robot, explore, joint, image, learn):
 
 def main(argv=None) -> int:
     from .cli import results_table
-    from .config import ConfigError, compose, load_config
+    from .config import ConfigError, compose
     from .explore import run_explore
     from .learn import run_learn
     from .reach import run_reach
-    from .schemas_explore import ExploreConfig
 
     p = argparse.ArgumentParser(prog="train/robots.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="default,arm3dof,ur5,panda")
@@ -91,12 +90,8 @@ def main(argv=None) -> int:
             res = {"explore": None, "joint": None, "image": None, "learn": None}
             tag = f"{robot}_{args.predictor}"
             if "explore" in stages and args.explore_duration > 0:
-                ecfg = load_config(ExploreConfig, REPO / "configs" / "explore.yaml",
-                                   [o for o in ro if o.startswith("robot.")] +
-                                   ([f"robot.urdf={_zoo_or_default(robot)}"] if not any(
-                                       o.startswith("robot.") for o in ro) else []) +
-                                   [f"out_dir={runs}", f"name={robot}", f"duration={args.explore_duration}",
-                                    "tensorboard=false"])
+                ecfg = compose("explore", [*ro, f"out_dir={runs}", f"name={robot}",
+                                           f"duration={args.explore_duration}", "tensorboard=false"])
                 res["explore"] = run_explore(ecfg)
                 _keep(out / robot, "explore", Path(res["explore"]["run_dir"]))
             common = [*ro, f"predictor={args.predictor}", f"out_dir={runs}", f"duration={args.duration}",
@@ -137,11 +132,6 @@ def main(argv=None) -> int:
 
 def _load(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
-
-
-def _zoo_or_default(robot: str) -> str:
-    from torch_aif.robot import DEFAULT_URDF
-    return DEFAULT_URDF if robot == "default" else robot
 
 
 def _learn_overrides(overrides):

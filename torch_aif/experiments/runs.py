@@ -240,7 +240,8 @@ class Run:
         plt.close(fig)
 
     def finish(self, metrics: Mapping[str, Any], trajectory: Mapping[str, Any] | None = None) -> dict:
-        """Write ``metrics.json`` (+ ``trajectory.npz``), log hparams with the final metrics."""
+        """Write ``metrics.json`` (+ ``trajectory.npz``), log hparams with the final metrics; return
+        the metrics plus ``run_dir`` (the run directory, not written into ``metrics.json``)."""
         metrics = dict(metrics)
         metrics.setdefault("wall_time_s", time.perf_counter() - self._t0)
         write_json(self.dir / "metrics.json", metrics)
@@ -261,7 +262,7 @@ class Run:
                 self.writer.add_hparams(hp, mets, run_name="hparams")
             self.writer.close()
             self.writer = None
-        return metrics
+        return {**metrics, "run_dir": str(self.dir)}   # the caller learns where the run lives
 
 
 def progress(total: int, enabled: bool, desc: str, initial: int = 0):

@@ -1,6 +1,6 @@
 """Config schema of ``train/explore.py`` (the paper's Fig. 3: Matsuoka exploration).
 
-Loaded with ``load_config(ExploreConfig, "configs/explore.yaml", overrides)``; the robot, sim and
+Composed like every experiment (``compose("explore", overrides)``, ``configs/explore.yaml``); the robot, sim and
 oscillator sections are the shared schemas of :mod:`torch_aif.experiments.schemas`.
 """
 from __future__ import annotations

@@ -101,12 +101,19 @@ class _Goal(CountsChanges):
         """Move the goal's tensors to ``like``'s dtype/device (in place; returns self)."""
         return self._set_tensors([t.to(dtype=like.dtype, device=like.device) for t in self.tensors()])
 
+    #: the name of a second, optional tensor of the goal (JointGoal: its offset, ImageGoal: the rest posture)
+    _second: Optional[str] = None
+
     def tensors(self) -> tuple:
-        """The goal's tensor data, in a fixed order (what a compiled step takes as inputs)."""
-        return (self.target,)
+        """The goal's tensor data, in a fixed order (what a compiled step takes as inputs): the
+        target, then the optional second tensor when it is set."""
+        extra = getattr(self, self._second) if self._second else None
+        return (self.target,) if extra is None else (self.target, extra)
 
     def _set_tensors(self, ts) -> "_Goal":
-        (self.target,) = ts
+        self.target = ts[0]
+        if self._second:
+            setattr(self, self._second, ts[1] if len(ts) > 1 else None)
         return self
 
     def with_tensors(self, ts) -> "_Goal":
@@ -140,6 +147,7 @@ class JointGoal(_Goal):
     """
 
     space = "joint"
+    _second = "offset"
 
     def __init__(self, target, form="attractor", precision=0.01, kp=25.0, kd=10.0, name: str = "goal",
                  ki: float = 0.0, band: float = 0.15, limit: float = 0.2):
@@ -170,14 +178,6 @@ class JointGoal(_Goal):
         step = torch.where(e.abs() < self.band, (dt * self.ki) * e, torch.zeros_like(e))
         self.offset.copy_((self.offset + step).clamp(-self.limit, self.limit))
 
-    def tensors(self) -> tuple:
-        return (self.target,) if self.offset is None else (self.target, self.offset)
-
-    def _set_tensors(self, ts):
-        self.target = ts[0]
-        self.offset = ts[1] if len(ts) > 1 else None
-        return self
-
     def direction(self, mu, g_v, jvp_mode):
         return self.target - mu if self.offset is None else self.target + self.offset - mu
 
@@ -204,6 +204,7 @@ class ImageGoal(_Goal):
     """
 
     space = "image"
+    _second = "rest"
 
     def __init__(self, target, form="attractor", precision=0.01, kp=25.0, kd=10.0,
                  damping: float = 1e-3, name: str = "goal", rest: Optional[Tensor] = None,
@@ -219,14 +220,6 @@ class ImageGoal(_Goal):
         self.damping = float(damping)
         self.rest = rest
         self.null_gain = float(null_gain)
-
-    def tensors(self) -> tuple:
-        return (self.target,) if self.rest is None else (self.target, self.rest)
-
-    def _set_tensors(self, ts):
-        self.target = ts[0]
-        self.rest = ts[1] if len(ts) > 1 else None
-        return self
 
     def direction(self, mu, g_v, jvp_mode):
         v, J = model_jacobian(g_v, mu, jvp_mode)           # (..., d_v), (..., d_v, n)
