@@ -115,8 +115,9 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    # the table is made from the kept files, so stages run at different times share one table
-    for robot in args.robots.split(","):
+    # the table is made from the kept files, so stages run at different times (and robots run by
+    # other invocations into the same folder) share one table
+    for robot in _table_robots(out, args.robots.split(","), args.predictor):
         d = out / robot
         row = _row(robot, *(_load(d / f) for f in ("explore.json", f"reach_joint_{args.predictor}.json",
                                                     f"reach_image_{args.predictor}.json",
@@ -128,6 +129,14 @@ def main(argv=None) -> int:
     print(md)
     print(f"results: {out / f'table_{args.predictor}.md'}", file=sys.stderr)
     return 0
+
+
+def _table_robots(out: Path, asked: list, predictor: str) -> list:
+    """The robots of this run, then every other robot folder under ``out`` with kept results."""
+    known = [r for r in ROBOTS if r not in asked]
+    others = sorted(d.name for d in out.iterdir() if d.is_dir() and d.name not in ROBOTS) if out.is_dir() else []
+    extra = [r for r in known + others if r not in asked and (out / r / f"reach_joint_{predictor}.json").is_file()]
+    return list(asked) + extra
 
 
 def _load(path: Path):
