@@ -161,7 +161,7 @@ def test_static_prior_form_fails_as_documented(world):
     arm, cam, g_v, h = world
     qj, vi = random_goals(arm, g_v, 20, 0)
     qj = torch.cat([torch.tensor([[0.1, -0.1]], dtype=DT), qj[:9]])
-    r = reach(world, qj, qj.new_zeros(0, 2), form="static")
+    r = reach(world, qj, qj.new_zeros(0, 2), form="static", T=3000)   # 3 s: the arms are on their stops by then
     summary("static prior on mu, noise-free", r)
     print(f"static prior: diverged {int(r['diverged'].sum())}/{len(qj)}, final errors {r['final'].tolist()}")
     # the failure the README documents (and the reason the attractor form is the default): no
