@@ -17,6 +17,7 @@ import torch_aif.robot as robot  # noqa: E402
 import torch_aif.sim as sim_mod  # noqa: E402
 
 from torch_aif.inference import ActiveInferenceAgent, AgentConfig  # noqa: E402
+from torch_aif.inference.fast import FastAgent  # noqa: E402
 
 slow = pytest.mark.slow
 DT = torch.float64
@@ -60,8 +61,12 @@ def test_perception_fig4(world):
 
 
 def reach(world, q_goals, v_goals, noise=None, form="attractor", T=5000, stop_when_settled=False,
-          hold=300):
-    """Run one batched simulation: joint goals (J, n) then image goals (I, 2). Returns numbers."""
+          hold=300, agent_cls=ActiveInferenceAgent):
+    """Run one batched simulation: joint goals (J, n) then image goals (I, 2). Returns numbers.
+
+    ``agent_cls=FastAgent`` steps the compiled agent (the eager agent's numbers,
+    tests/inference/test_fast.py; 2 ms instead of 37 ms a step at batch 20 with the analytic
+    models, measured): the long batched protocols use it, the paper-goal run the eager agent."""
     arm, cam, g_v, h = world
     J, I = q_goals.shape[0], v_goals.shape[0]
     B = J + I
@@ -73,7 +78,7 @@ def reach(world, q_goals, v_goals, noise=None, form="attractor", T=5000, stop_wh
     parts = []
     for sl, kw in ((slice(0, J), dict(q_star=q_goals)), (slice(J, B), dict(v_star=v_goals))):
         if sl.stop > sl.start:
-            agent = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+            agent = agent_cls(g_v=g_v, h=h, config=cfg)
             agent.reset(obs.q[sl].clone())
             agent.set_goal(**kw)
             parts.append((agent, sl))
@@ -147,7 +152,7 @@ def test_reach_random_joint_and_image_goals(world, noisy):
     arm, cam, g_v, h = world
     qj, vi = random_goals(arm, g_v, 20, 10)
     noise = sim_mod.SensorNoise(q=0.01, qd=0.05, v=1.0) if noisy else None
-    r = reach(world, qj, vi, noise=noise, stop_when_settled=True)
+    r = reach(world, qj, vi, noise=noise, stop_when_settled=True, agent_cls=FastAgent)
     summary(f"attractor prior, {'noisy' if noisy else 'noise-free'}", r)
     assert not r["diverged"].any()
     assert (r["final"][:20] < 0.01).all()
@@ -161,7 +166,8 @@ def test_static_prior_form_fails_as_documented(world):
     arm, cam, g_v, h = world
     qj, vi = random_goals(arm, g_v, 20, 0)
     qj = torch.cat([torch.tensor([[0.1, -0.1]], dtype=DT), qj[:9]])
-    r = reach(world, qj, qj.new_zeros(0, 2), form="static", T=3000)   # 3 s: the arms are on their stops by then
+    r = reach(world, qj, qj.new_zeros(0, 2), form="static", T=3000,   # 3 s: the arms are on their stops by then
+              agent_cls=FastAgent)
     summary("static prior on mu, noise-free", r)
     print(f"static prior: diverged {int(r['diverged'].sum())}/{len(qj)}, final errors {r['final'].tolist()}")
     # the failure the README documents (and the reason the attractor form is the default): no
