@@ -169,14 +169,16 @@ class JointGoal(_Goal):
             self.offset = torch.zeros(shape, dtype=mu.dtype, device=mu.device)
         return self
 
-    @torch.no_grad()
     def integrate(self, dt: float, mu: Tensor) -> None:
-        """``z += dt ki (q* - mu)`` where ``|q* - mu| < band``, clamped to ``+-limit`` (in place)."""
+        """``z += dt ki (q* - mu)`` where ``|q* - mu| < band``, clamped to ``+-limit`` (in place).
+
+        Runs after every agent step, outside the compiled graph: few eager ops, all in place on
+        tensors that need no grad (``mu`` is the committed belief)."""
         if self.offset is None:
             return
-        e = (self.target - mu).to(self.offset)
-        step = torch.where(e.abs() < self.band, (dt * self.ki) * e, torch.zeros_like(e))
-        self.offset.copy_((self.offset + step).clamp(-self.limit, self.limit))
+        e = self.target - mu
+        step = torch.where(e.abs() < self.band, e, 0.0).mul_(dt * self.ki)
+        self.offset.add_(step).clamp_(-self.limit, self.limit)
 
     def direction(self, mu, g_v, jvp_mode):
         return self.target - mu if self.offset is None else self.target + self.offset - mu

@@ -669,8 +669,9 @@ class GPPredictor(Predictor):
                     return torch.tensor(math.inf, dtype=torch.float64)
                 if torch.isfinite(loss):
                     loss.backward()
-                    if float(loss.detach()) < best[0]:
-                        best[0] = float(loss.detach())
+                    lv = float(loss.detach())
+                    if lv < best[0]:
+                        best[0] = lv
                         good.update({k: v.detach().clone() for k, v in gp.state_dict().items()})
                 return loss
 
