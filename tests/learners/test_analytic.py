@@ -47,7 +47,7 @@ def test_update_learns_nothing(arm):
     y = torch.zeros(5, arm.n_dof, dtype=torch.float64)
     y[0, 0] = float("nan")
     stats = h.update(x, y)
-    assert stats == {"n": 4.0, "rejected": 1.0, "n_seen": 4.0}
+    assert stats == {"n": 4.0, "rejected": 1.0, "gated": 0.0, "n_gated": 0.0, "n_seen": 4.0}
     torch.testing.assert_close(h(x), before, rtol=0, atol=0)
 
 

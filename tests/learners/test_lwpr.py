@@ -328,6 +328,7 @@ def test_replaced_fields_restart_clean():
     g = torch.Generator().manual_seed(9)
     p = LWPRPredictor(3, 1, init_D=0.01, max_rfs=1, n_reg_init=1, update_D=False,
                       norm_in=1.0, norm_out=1.0).double()
+    p.set_gate(enabled=False)    # the far samples below are exactly what the outlier gate drops
     x = torch.randn(300, 3, generator=g, dtype=F64)
     a = torch.tensor([[1.0], [-0.5], [2.0]], dtype=F64)
     p.update(x, x @ a)

@@ -380,3 +380,35 @@ def test_get_set_state_resumes_exactly():
     with pytest.raises(ValueError, match="shape"):
         Simulator(arm, cam, batch_shape=(3,)).set_state(state)
     torch.save(state, "/dev/null")  # a plain dict of tensors and ints: saveable
+
+
+def test_glitches_scale_readings_at_the_given_rate_reproducibly():
+    """glitch_rate: each element of q, qd, v, vd is multiplied by glitch_scale with that
+    probability (noise-free here, so a hit is exactly true * scale); rate 0 draws nothing."""
+    arm, cam = default_arm()
+    torch.manual_seed(0)
+
+    def run(noise, seed=3, steps=40):
+        sim = Simulator(arm, cam, batch_shape=(50,), noise=noise, seed=seed)
+        sim.reset(q0=torch.full((50, 2), 0.3, dtype=torch.float64))
+        out = []
+        for _ in range(steps):
+            o = sim.step(torch.full((50, 2), 0.5, dtype=torch.float64))
+            out.append(o)
+        return out
+
+    glitchy = run(SensorNoise(glitch_rate=0.05, glitch_scale=1e3))
+    hits = total = 0
+    for o in glitchy:
+        for read, true in ((o.q, o.q_true), (o.qd, o.qd_true), (o.v, o.v_true), (o.vd, o.vd_true)):
+            hit = read != true
+            assert torch.equal(read[hit], true[hit] * 1e3)
+            hits += int(hit.sum())
+            total += hit.numel()
+    assert 0.04 < hits / total < 0.06
+    again = run(SensorNoise(glitch_rate=0.05, glitch_scale=1e3))
+    assert all(torch.equal(a.q, b.q) and torch.equal(a.v, b.v) for a, b in zip(glitchy, again))
+    clean = run(SensorNoise())
+    assert all(torch.equal(o.q, o.q_true) for o in clean)
+    with pytest.raises(ValueError, match="glitch_rate"):
+        SensorNoise(glitch_rate=1.5)

@@ -133,7 +133,9 @@ def build_sim(sim_cfg, arm, camera, batch_shape, seed: int, prefix: str = "sim."
     try:
         return Simulator(arm, camera, batch_shape=tuple(batch_shape), dt=float(sim_cfg.dt),
                          integrator=sim_cfg.integrator,
-                         noise=SensorNoise(q=float(n.q), qd=float(n.qd), v=float(n.v), vd=float(n.vd)),
+                         noise=SensorNoise(q=float(n.q), qd=float(n.qd), v=float(n.v), vd=float(n.vd),
+                                           glitch_rate=float(n.glitch_rate),
+                                           glitch_scale=float(n.glitch_scale)),
                          camera_period=int(sim_cfg.camera_period), joint_limits=sim_cfg.joint_limits,
                          seed=int(seed if sim_cfg.seed is None else sim_cfg.seed))
     except (ValueError, TypeError) as e:

@@ -44,7 +44,8 @@ def run_explore(cfg: ExploreConfig) -> dict:
     s = cfg.sim
     try:
         sim = Simulator(arm, None, batch_shape=(), dt=float(s.dt), integrator=s.integrator,
-                        noise=SensorNoise(q=float(s.noise.q), qd=float(s.noise.qd)),
+                        noise=SensorNoise(q=float(s.noise.q), qd=float(s.noise.qd), glitch_rate=float(s.noise.glitch_rate),
+                                         glitch_scale=float(s.noise.glitch_scale)),
                         joint_limits=s.joint_limits, seed=int(cfg.seed if s.seed is None else s.seed),
                         true_acceleration=False)
     except (ValueError, TypeError) as e:

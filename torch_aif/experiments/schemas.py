@@ -266,15 +266,21 @@ class RobotConfig:
 # ---------------------------------------------------------------------------- the world
 @dataclass
 class NoiseConfig:
-    """Standard deviation of the Gaussian sensor noise per modality (rad, rad/s, px, px/s)."""
+    """Standard deviation of the Gaussian sensor noise per modality (rad, rad/s, px, px/s), and
+    glitches: with probability ``glitch_rate`` per element and sample a reading is multiplied by
+    ``glitch_scale`` (``torch_aif.sim.SensorNoise``)."""
     q: float = 0.0
     qd: float = 0.0
     v: float = 0.0
     vd: float = 0.0
+    glitch_rate: float = 0.0
+    glitch_scale: float = 1e3
 
     def check(self, prefix: str) -> None:
-        for k in ("q", "qd", "v", "vd"):
+        for k in ("q", "qd", "v", "vd", "glitch_rate", "glitch_scale"):
             ge0(prefix, k, getattr(self, k))
+        if self.glitch_rate > 1:
+            raise ConfigError(f"{prefix}glitch_rate: must be in [0, 1], got {self.glitch_rate}")
 
 
 @dataclass

@@ -6,7 +6,8 @@ tensor function: no host syncs, no allocation of modules, Python branching only 
 configuration. :class:`ActiveInferenceAgent` holds the state and calls it.
 
 Divergence: every step computes a per-batch-element flag ``bad = F not finite or F > f_max or a
-non-finite belief/action``; flagged elements are frozen (belief and action keep their last finite
+non-finite belief/action`` (with ``sensor_huber > 0``, ``f_max`` tests F without its sensory
+terms: there a huge energy is a glitching reading); flagged elements are frozen (belief and action keep their last finite
 values) and stay flagged (``agent.diverged (...)`` bool). With ``AgentConfig.divergence="raise"``
 the agent checks the flags every ``check_every`` steps (one host sync each time) and raises
 :class:`DivergenceError` naming the batch elements.
@@ -67,6 +68,12 @@ class AgentConfig(CountsChanges):
     joints that close to their goal integrate), ``goal_i_max`` [rad] (clamp of the offset): it
     removes the steady-state error ``b / goal_kp`` a biased learned ``h`` leaves.
 
+    Glitching sensors: ``sensor_huber`` (0 = off, the paper's quadratic energies): the sensory
+    terms use the Huber energy with this threshold in standard deviations ``1/sqrt(P)``
+    (``free_energy.gaussian_energy``), so a finite outlier of any size moves the belief no more
+    than an error of ``sensor_huber`` standard deviations would; ``configs/agent/noisy.yaml``
+    sets it.
+
     Numerics: ``jvp`` in ``forward | reverse`` (see ``model_jvp``); ``divergence`` in
     ``flag | raise``, ``f_max`` threshold on F, ``check_every`` steps between checks when raising.
     """
@@ -101,6 +108,7 @@ class AgentConfig(CountsChanges):
     goal_i_max: float = 0.2
     image_damping: float = 1e-3
     image_null_gain: float = 1.0
+    sensor_huber: float = 0.0
     jvp: str = "reverse"
     divergence: str = "flag"
     f_max: float = 1e10
@@ -109,7 +117,7 @@ class AgentConfig(CountsChanges):
     @classmethod
     def for_noise(cls, **overrides) -> "AgentConfig":
         """Preset for noisy sensors (about 0.01 rad, 0.05 rad/s, 1 px): lower sensor precisions."""
-        base = dict(p_q=20.0, p_qd=20.0, p_v=3e-3, p_vd=2e-4)
+        base = dict(p_q=20.0, p_qd=20.0, p_v=3e-3, p_vd=2e-4, sensor_huber=1.0)
         base.update(overrides)
         return cls(**base)
 
@@ -131,7 +139,7 @@ class AgentConfig(CountsChanges):
                 bad(name, "must be > 0")
         for name in ("p_q", "p_qd", "p_v", "p_vd", "p_h", "gn_gain", "gn_damping", "k_a",
                      "sensory_c", "dt_a", "image_damping", "image_null_gain", "goal_ki", "goal_i_band",
-                     "goal_i_max"):
+                     "goal_i_max", "sensor_huber"):
             v = getattr(self, name)
             if not (v >= 0) or v == float("inf"):
                 bad(name, "must be finite and >= 0 (0 turns it off)")
@@ -156,6 +164,9 @@ class AgentConfig(CountsChanges):
             if len(lim) == 0 or not all(isinstance(x, (int, float)) and x > 0 for x in lim):
                 bad("torque_limit", "must be None or a non-empty list of positive numbers")
         return self
+
+
+_SENSORY = ("q", "qd", "v", "vd")
 
 
 class AgentState(NamedTuple):
@@ -187,7 +198,8 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
     a_eff = state.a if applied is None else torch.where(torch.isfinite(applied), applied, state.a)
     belief, F, terms = belief_update(
         Belief(state.mu, state.mu1, state.mu2), a_eff, sample, g_v, h, prec,
-        (cfg.k0, cfg.k1, cfg.k2), cfg.dt, cfg.n_iter, goals, cfg.jvp, scheme=cfg.scheme)
+        (cfg.k0, cfg.k1, cfg.k2), cfg.dt, cfg.n_iter, goals, cfg.jvp, scheme=cfg.scheme,
+        huber=float(cfg.sensor_huber))
     a = a_eff
     if cfg.act:
         if cfg.action_direct and cfg.gn_gain > 0 and prec.get("h") is not None:
@@ -196,11 +208,19 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
         if cfg.action_sensory != "none" and cfg.k_a > 0:
             a = a - cfg.dt * cfg.k_a * sensory_action_gradient(
                 belief, a_eff, sample, g_v, h, prec, cfg.action_sensory, cfg.sensory_c, cfg.dt_a,
-                cfg.jvp)
+                cfg.jvp, float(cfg.sensor_huber))
         a = saturate(a, limit)
     finite = (torch.isfinite(belief.mu) & torch.isfinite(belief.mu1) & torch.isfinite(belief.mu2)
               & torch.isfinite(a)).all(-1)
-    bad = ~torch.isfinite(F) | (F > cfg.f_max) | ~finite
+    F_chk = F
+    if cfg.sensor_huber > 0:
+        # robust sensory terms: a huge value there is a glitching reading (whose pull on the
+        # belief is bounded), not a diverging belief; f_max tests the other terms
+        F_chk = torch.zeros_like(F)
+        for name, e in terms.items():
+            if name not in _SENSORY:
+                F_chk = F_chk + e
+    bad = ~torch.isfinite(F) | (F_chk > cfg.f_max) | ~finite
     diverged = state.diverged | bad
     keep = diverged.unsqueeze(-1)
     new = AgentState(torch.where(keep, state.mu, belief.mu),

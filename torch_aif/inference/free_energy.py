@@ -291,40 +291,58 @@ def model_jacobian(fn: Callable[[Tensor], Tensor], x: Tensor, mode: str = "rever
 # ---------------------------------------------------------------------------------------------
 # the terms
 # ---------------------------------------------------------------------------------------------
-def gaussian_energy(error: Tensor, precision: Tensor, mask: Optional[Tensor] = None) -> Tensor:
-    """``1/2 sum_i P_i e_i^2`` over the last dimension, ``(..., k) -> (...)``; 0 where ``~mask``."""
-    energy = 0.5 * (precision * error * error).sum(-1)
+def gaussian_energy(error: Tensor, precision: Tensor, mask: Optional[Tensor] = None,
+                    huber: float = 0.0) -> Tensor:
+    """``1/2 sum_i P_i e_i^2`` over the last dimension, ``(..., k) -> (...)``; 0 where ``~mask``.
+
+    ``huber = c > 0``: the Huber energy of the standardised error ``z_i = sqrt(P_i) e_i``,
+    ``rho(z) = z^2 / 2`` for ``|z| <= c`` and ``c |z| - c^2 / 2`` beyond (a Gaussian sensor model
+    with Laplace tails): the same energy and gradient as the quadratic within ``c`` standard
+    deviations, a gradient bounded by ``sqrt(P_i) c`` beyond, so one glitching reading (a finite
+    outlier of any size) moves the belief no more than an error of ``c`` standard deviations.
+    """
+    if huber > 0.0:
+        z = precision.sqrt() * error
+        a = z.abs()
+        rho = torch.where(a <= huber, 0.5 * z * z, huber * a - 0.5 * huber * huber)
+        energy = rho.sum(-1)
+    else:
+        energy = 0.5 * (precision * error * error).sum(-1)
     if mask is not None:
         energy = torch.where(mask, energy, torch.zeros_like(energy))
     return energy
 
 
-def joint_position_term(mu: Tensor, q: Tensor, precision: Tensor, mask=None) -> Tensor:
+def joint_position_term(mu: Tensor, q: Tensor, precision: Tensor, mask=None,
+                        huber: float = 0.0) -> Tensor:
     """Encoder term ``1/2 P_q |q - mu|^2`` (paper Eq. 11 with ``g_q(mu) = mu``).
 
     Its gradient is the first line of Eq. 13: ``dF/dmu = -P_q (q - mu)``. Shapes ``(..., n) -> (...)``.
     """
-    return gaussian_energy(q - mu, precision, mask)
+    return gaussian_energy(q - mu, precision, mask, huber)
 
 
-def joint_velocity_term(mu1: Tensor, qd: Tensor, precision: Tensor, mask=None) -> Tensor:
+def joint_velocity_term(mu1: Tensor, qd: Tensor, precision: Tensor, mask=None,
+                        huber: float = 0.0) -> Tensor:
     """Encoder-velocity term ``1/2 P_qd |qd - mu1|^2`` (paper Eq. 11).
 
     Gradient: first line of Eq. 14, ``dF/dmu1 = -P_qd (qd - mu1)``. Shapes ``(..., n) -> (...)``.
     """
-    return gaussian_energy(qd - mu1, precision, mask)
+    return gaussian_energy(qd - mu1, precision, mask, huber)
 
 
-def visual_position_term(v_pred: Tensor, v: Tensor, precision: Tensor, mask=None) -> Tensor:
+def visual_position_term(v_pred: Tensor, v: Tensor, precision: Tensor, mask=None,
+                         huber: float = 0.0) -> Tensor:
     """Camera term ``1/2 P_v |v - g_v(mu)|^2`` (paper Eq. 11), ``v_pred = g_v(mu)``.
 
     Gradient: second line of Eq. 13, ``dF/dmu = -P_v J_gv(mu)^T (v - g_v(mu))``.
     Shapes ``(..., d_v) -> (...)``.
     """
-    return gaussian_energy(v - v_pred, precision, mask)
+    return gaussian_energy(v - v_pred, precision, mask, huber)
 
 
-def visual_velocity_term(vd_pred: Tensor, vd: Tensor, precision: Tensor, mask=None) -> Tensor:
+def visual_velocity_term(vd_pred: Tensor, vd: Tensor, precision: Tensor, mask=None,
+                         huber: float = 0.0) -> Tensor:
     """Optical-flow term ``1/2 P_vd |vd - J_gv(mu) mu1|^2`` (paper Eq. 11), ``vd_pred = J_gv(mu) mu1``.
 
     ``vd_pred`` is a Jacobian-vector product by autograd (:func:`model_jvp`). Gradients: Eq. 14
@@ -332,7 +350,7 @@ def visual_velocity_term(vd_pred: Tensor, vd: Tensor, precision: Tensor, mask=No
     ``dF/dmu = -P_vd (d(J_gv(mu) mu1)/dmu)^T e_vd`` (zero only for a linear ``g_v``).
     Shapes ``(..., d_v) -> (...)``.
     """
-    return gaussian_energy(vd - vd_pred, precision, mask)
+    return gaussian_energy(vd - vd_pred, precision, mask, huber)
 
 
 def dynamics_term(mu2: Tensor, h_pred: Tensor, precision: Tensor) -> Tensor:
@@ -351,8 +369,13 @@ def h_input(action: Tensor, mu: Tensor, mu1: Tensor) -> Tensor:
 
 
 def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
-                      prec: dict, goals: Sequence = (), jvp_mode: str = "reverse") -> dict:
+                      prec: dict, goals: Sequence = (), jvp_mode: str = "reverse",
+                      huber: float = 0.0) -> dict:
     """The per-term energies ``dict name -> (...)`` for an already-cleaned :class:`SensorSample`.
+
+    ``huber > 0``: the sensory terms (``q, qd, v, vd``) use the Huber energy of
+    :func:`gaussian_energy` (robust to glitching sensors); the dynamics and goal terms stay
+    quadratic.
 
     Pure tensor function (no validation, no host syncs): this is what the agent's step
     differentiates. Terms that are off (precision ``None``) or whose modality is absent are not
@@ -361,18 +384,18 @@ def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v,
     mu, mu1, mu2 = belief
     terms = {}
     if prec.get("q") is not None and sample.q is not None:
-        terms["q"] = joint_position_term(mu, sample.q, prec["q"], sample.m_q)
+        terms["q"] = joint_position_term(mu, sample.q, prec["q"], sample.m_q, huber)
     if prec.get("qd") is not None and sample.qd is not None:
-        terms["qd"] = joint_velocity_term(mu1, sample.qd, prec["qd"], sample.m_qd)
+        terms["qd"] = joint_velocity_term(mu1, sample.qd, prec["qd"], sample.m_qd, huber)
     use_v = prec.get("v") is not None and sample.v is not None
     use_vd = prec.get("vd") is not None and sample.vd is not None
     if use_vd:
         v_pred, vd_pred = model_jvp(g_v, mu, mu1, jvp_mode)
-        terms["vd"] = visual_velocity_term(vd_pred, sample.vd, prec["vd"], sample.m_vd)
+        terms["vd"] = visual_velocity_term(vd_pred, sample.vd, prec["vd"], sample.m_vd, huber)
     elif use_v:
         v_pred = g_v(mu)
     if use_v:
-        terms["v"] = visual_position_term(v_pred, sample.v, prec["v"], sample.m_v)
+        terms["v"] = visual_position_term(v_pred, sample.v, prec["v"], sample.m_v, huber)
     if prec.get("h") is not None:
         terms["h"] = dynamics_term(mu2, h(h_input(action, mu, mu1)), prec["h"])
     for goal in goals:
@@ -403,7 +426,7 @@ def _check_belief(belief, action):
 
 
 def free_energy(belief, action: Tensor, obs, g_v, h, precisions, goals: Sequence = (),
-                goal=None, jvp_mode: str = "reverse"):
+                goal=None, jvp_mode: str = "reverse", huber: float = 0.0):
     """Free energy ``F`` of paper Eq. 11 (plus goal terms) and its breakdown.
 
     Args:
@@ -416,6 +439,8 @@ def free_energy(belief, action: Tensor, obs, g_v, h, precisions, goals: Sequence
         precisions: :class:`Precisions` or mapping ``name -> value`` (0/None = off).
         goals: sequence of goal terms (``torch_aif.inference.goals``); ``goal`` is a single one.
         jvp_mode: ``"forward"`` or ``"reverse"`` (see :func:`model_jvp`).
+        huber: ``> 0``: Huber sensory energies with this threshold in standard deviations
+            (:func:`gaussian_energy`); 0 (default): the paper's quadratic energies.
 
     Returns:
         ``(F (...), terms)`` with ``terms: dict name -> (...)`` and ``F = sum(terms)``.
@@ -428,7 +453,7 @@ def free_energy(belief, action: Tensor, obs, g_v, h, precisions, goals: Sequence
     sample = as_sensor_sample(obs, n, mu.shape[:-1], mu)
     prec = precision_values(precisions, mu)
     goals = tuple(goals) + ((goal,) if goal is not None else ())
-    terms = free_energy_terms(belief, action, sample, g_v, h, prec, goals, jvp_mode)
+    terms = free_energy_terms(belief, action, sample, g_v, h, prec, goals, jvp_mode, float(huber))
     F = mu.new_zeros(mu.shape[:-1])
     for e in terms.values():
         F = F + e

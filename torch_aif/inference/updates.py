@@ -31,13 +31,13 @@ def _total(terms: dict, like: Tensor) -> Tensor:
 
 
 def belief_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, prec: dict,
-                    goals: Sequence = (), jvp_mode: str = "reverse"):
+                    goals: Sequence = (), jvp_mode: str = "reverse", huber: float = 0.0):
     """``(dF/dmu~ as a Belief, F (...), terms)`` by one reverse-mode pass (``torch.func``).
 
     The batch elements are independent, so the gradient of ``sum(F)`` is the per-element gradient.
     """
     def total(b):
-        terms = free_energy_terms(Belief(*b), action, sample, g_v, h, prec, goals, jvp_mode)
+        terms = free_energy_terms(Belief(*b), action, sample, g_v, h, prec, goals, jvp_mode, huber)
         F = _total(terms, b[0])
         return F.sum(), (F, terms)
 
@@ -47,7 +47,8 @@ def belief_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h
 
 def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, prec: dict,
                   rates: tuple, dt: float, n_iter: int = 1, goals: Sequence = (),
-                  jvp_mode: str = "reverse", shift: bool = True, scheme: str = "predict_correct"):
+                  jvp_mode: str = "reverse", shift: bool = True, scheme: str = "predict_correct",
+                  huber: float = 0.0):
     """Paper Eq. 16, ``mu~' = D mu~ - K dF/dmu~``, over ``dt`` in ``n_iter`` sub-steps of ``dt/n_iter``.
 
     ``scheme="predict_correct"`` (default): each sub-step first moves the belief along its own
@@ -68,7 +69,7 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
     All sub-steps see the same sensor sample. ``shift=False`` drops the ``D mu~`` term (pure
     gradient descent on ``F``, for static inference and tests). Returns ``(belief, F, terms)``
     with ``F`` and ``terms`` those of the last sub-step's evaluation (before its descent step).
-    Shapes ``(..., n)``.
+    ``huber``: robust sensory energies (``free_energy.gaussian_energy``). Shapes ``(..., n)``.
     """
     if scheme not in ("predict_correct", "euler"):
         raise ValueError(f"scheme must be 'predict_correct' or 'euler', got {scheme!r}")
@@ -80,7 +81,7 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
         if shift and scheme == "predict_correct":
             belief = Belief(mu + dts * mu1, mu1 + dts * mu2, mu2)
             mu, mu1, mu2 = belief
-        g, F, terms = belief_gradient(belief, action, sample, g_v, h, prec, goals, jvp_mode)
+        g, F, terms = belief_gradient(belief, action, sample, g_v, h, prec, goals, jvp_mode, huber)
         if shift and scheme == "euler":
             belief = Belief(mu + dts * (mu1 - k0 * g.mu), mu1 + dts * (mu2 - k1 * g.mu1),
                             mu2 - dts * k2 * g.mu2)
@@ -91,7 +92,7 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
 
 def sensory_action_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
                             prec: dict, mode: str, c: float = 1.0, dt_a: float = 0.05,
-                            jvp_mode: str = "reverse") -> Tensor:
+                            jvp_mode: str = "reverse", huber: float = 0.0) -> Tensor:
     """Paper Eq. 21: ``(ds/da)^T dF/ds`` with ``dF/ds_k = P_k e_k``, ``e_k = s_k - prediction_k``.
 
     ``mode="identity"``: the simplification ``dq/da = dqd/da = c I`` of robot active-inference
@@ -100,6 +101,7 @@ def sensory_action_gradient(belief: Belief, action: Tensor, sample: SensorSample
     own models, from the belief state over the horizon ``dt_a``:
     ``qd+ = mu1 + dt_a h(a, mu, mu1)``, ``q+ = mu + dt_a qd+``, ``v+ = g_v(q+)``,
     ``vd+ = J_gv(q+) qd+`` (one VJP). Missing / masked sensor samples contribute nothing.
+    ``huber > 0``: ``dF/ds_k`` of the Huber energy, ``sqrt(P_k) clip(sqrt(P_k) e_k, +-huber)``.
     Returns ``(..., n)``; the action moves by ``-dt k_a`` times it.
     """
     mu, mu1, _ = belief
@@ -109,7 +111,11 @@ def sensory_action_gradient(belief: Belief, action: Tensor, sample: SensorSample
         s, m, P = getattr(sample, key), getattr(sample, "m_" + key), prec.get(key)
         if s is None or P is None:
             return None
-        e = P * (s - pred)
+        if huber > 0.0:
+            r = P.sqrt()
+            e = r * (r * (s - pred)).clamp(-huber, huber)
+        else:
+            e = P * (s - pred)
         return torch.where(m.unsqueeze(-1), e, torch.zeros_like(e))
 
     if mode == "identity":

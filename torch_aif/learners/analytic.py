@@ -36,6 +36,7 @@ class AnalyticPredictor(Predictor):
     """
 
     kind = "analytic"
+    learns = False
 
     def __init__(self, in_features: int, out_features: int, fn: Callable[[torch.Tensor], torch.Tensor],
                  modules: dict[str, nn.Module] | None = None, name: str = "analytic"):

@@ -8,7 +8,9 @@ CONVENTIONS
   the Jacobian of ``g_v``), so smooth operations only.
 * ``update(x, y)`` consumes a new batch from the stream, ``x (..., d_in)``, ``y (..., d_out)``.
   Rows with a NaN or inf anywhere are rejected (never learned) and counted in the returned
-  statistics under ``"rejected"``. The return value is a small ``dict[str, float]``.
+  statistics under ``"rejected"``; finite rows implausibly far from the data accepted so far are
+  rejected by the learner's :class:`~torch_aif.learners.gate.OutlierGate` and counted under
+  ``"gated"``. The return value is a small ``dict[str, float]``.
 * Input/output normalisation lives inside the predictor (buffers, so it moves with ``.to()`` and
   is saved in ``state_dict``).
 * ``state_dict`` / ``load_state_dict`` round-trips restore exactly the same predictions.
@@ -19,6 +21,8 @@ import abc
 
 import torch
 from torch import nn
+
+from .gate import OutlierGate
 
 
 class RunningNormalizer(nn.Module):
@@ -100,6 +104,20 @@ class Predictor(nn.Module, abc.ABC):
         self.out_features = int(out_features)
         self.register_buffer("n_seen", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_rejected", torch.zeros((), dtype=torch.long))
+        self.gate = OutlierGate(self.in_features + self.out_features, enabled=self.learns)
+
+    #: False for predictors whose ``update`` learns nothing (the analytic ground truth): their
+    #: gate is disabled and keeps no statistics
+    learns: bool = True
+
+    def set_gate(self, **options) -> OutlierGate:
+        """Replace the outlier gate by a fresh one with these :class:`OutlierGate` options
+        (``sigma``, ``hard``, ``open_rate``, ``horizon``, ``capacity``, ``min_rows``, ``enabled``,
+        ``refresh``); call it before the first ``update``. Returns the new gate."""
+        gate = OutlierGate(self.in_features + self.out_features, **options)
+        ref = self.n_seen
+        self.gate = gate.to(device=ref.device)
+        return self.gate
 
     # ------------------------------------------------------------------ checks
     def _check_x(self, x: torch.Tensor, name: str = "x") -> None:
@@ -127,7 +145,8 @@ class Predictor(nn.Module, abc.ABC):
         """Consume a batch ``x (..., d_in)``, ``y (..., d_out)`` from the stream.
 
         Returns a dict of floats; always contains ``n`` (samples accepted), ``rejected``
-        (non-finite rows dropped in this call) and ``n_seen`` (total accepted so far).
+        (non-finite rows dropped in this call), ``gated`` (finite rows the outlier gate dropped
+        in this call), ``n_gated`` (all calls) and ``n_seen`` (total accepted so far).
         """
         self._check_x(x)
         if not torch.is_tensor(y) or y.dim() == 0 or y.shape[-1] != self.out_features:
@@ -145,11 +164,18 @@ class Predictor(nn.Module, abc.ABC):
         if rejected:
             x2, y2 = x2[ok], y2[ok]
             self.n_rejected += rejected
+        gated = 0
+        if x2.shape[0] > 0 and self.gate.enabled:
+            keep = self.gate(torch.cat([x2, y2.to(x2.dtype)], -1))
+            gated = int((~keep).sum())
+            if gated:
+                x2, y2 = x2[keep], y2[keep]
         stats = {}
         if x2.shape[0] > 0:
             stats = dict(self._update(x2, y2))
             self.n_seen += x2.shape[0]
-        stats.update(n=float(x2.shape[0]), rejected=float(rejected), n_seen=float(self.n_seen))
+        stats.update(n=float(x2.shape[0]), rejected=float(rejected), gated=float(gated),
+                     n_gated=float(self.gate.n_gated), n_seen=float(self.n_seen))
         return stats
 
     def _update(self, x: torch.Tensor, y: torch.Tensor) -> dict:

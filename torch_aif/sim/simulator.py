@@ -31,12 +31,19 @@ class SensorNoise:
     ``q`` [rad or m], ``qd`` [rad/s or m/s], ``v`` [px], ``vd`` [px/s]. Zero means noiseless.
     Each observed value is ``true + std * N(0, 1)``, drawn independently per element from the
     simulator's seeded generator.
+
+    Glitches (finite outliers, what a glitching encoder or a mis-detected marker sends): with
+    probability ``glitch_rate`` per element and sample, in every modality, the reading (noise
+    included) is multiplied by ``glitch_scale`` (default 1e3: a wrong unit, a mis-read register).
+    ``glitch_rate = 0`` (the default) draws nothing, so noise-only runs reproduce exactly.
     """
 
     q: float = 0.0
     qd: float = 0.0
     v: float = 0.0
     vd: float = 0.0
+    glitch_rate: float = 0.0
+    glitch_scale: float = 1e3
 
     def __post_init__(self):
         for f in fields(self):
@@ -45,6 +52,8 @@ class SensorNoise:
                 raise TypeError(f"SensorNoise.{f.name} must be a float, got {type(val).__name__}")
             if not math.isfinite(val) or val < 0:
                 raise ValueError(f"SensorNoise.{f.name} must be finite and >= 0, got {val}")
+        if self.glitch_rate > 1:
+            raise ValueError(f"SensorNoise.glitch_rate must be in [0, 1], got {self.glitch_rate}")
 
 
 @dataclass
@@ -418,9 +427,13 @@ class Simulator:
         self._vd = self._noisy(self._vd_true, self.noise.vd)
 
     def _noisy(self, x: Tensor, std: float) -> Tensor:
-        if std == 0.0:
-            return x
-        return x + std * torch.randn(x.shape, generator=self.generator, dtype=x.dtype, device=x.device)
+        if std != 0.0:
+            x = x + std * torch.randn(x.shape, generator=self.generator, dtype=x.dtype, device=x.device)
+        rate = self.noise.glitch_rate
+        if rate > 0.0:
+            hit = torch.rand(x.shape, generator=self.generator, dtype=x.dtype, device=x.device) < rate
+            x = torch.where(hit, x * self.noise.glitch_scale, x)
+        return x
 
     def _observe(self, camera_sampled: bool) -> Observation:
         q, qd = self._q, self._qd

@@ -1,0 +1,181 @@
+"""An outlier gate in front of every learner: finite garbage is rejected before it is learned.
+
+A glitching encoder or a mis-detected marker sends finite values far from anything the body can
+produce (a value x1e3, x1e30, a sensor stuck at a constant). :class:`Predictor.update` drops
+non-finite rows; this gate drops the finite rows that lie implausibly far from the data accepted
+so far, and counts them. It sees the joint row ``v = cat([x, y]) (d,)``, ``d = d_in + d_out``.
+
+THE TEST (per row, per feature ``i``)
+--------------------------------------
+Reference statistics come from a reservoir of ``capacity`` accepted rows (uniform over the whole
+accepted stream, so its spread covers every region the stream has visited, not only the latest):
+the median ``m_i``, the robust scale ``s_i = 1.4826 MAD_i`` and the range ``r_i = max_i - min_i``.
+
+* ``z_i = |v_i - m_i| / s_i``; the row **fails** if ``z_i > sigma`` for some feature (default
+  ``sigma = 12``: ~8 standard deviations of a Gaussian would already be one in 10^15; robot
+  data are bounded, so its rows stay within a few ``s`` of the median).
+* the row is **gross** if ``|v_i - m_i| > hard * r_i`` for some feature (default ``hard = 1e3``:
+  a thousand times the whole range seen so far).
+* Only features whose range is positive are tested (a feature that has been exactly constant,
+  e.g. a velocity before the arm first moves, has no scale yet).
+* Until ``min_rows`` rows are accepted, the statistics are those of the reservoir together with
+  the batch itself (robust to a minority of outliers in the batch); with fewer rows than that in
+  all, everything finite is accepted.
+
+A CHANGE OF THE BODY IS NOT AN OUTLIER
+--------------------------------------
+Outliers are rare; a real change (a payload, a region of the joint space not visited before)
+makes many consecutive rows fail. The gate keeps the failure rate of the rows it saw as an
+exponential average over ``horizon`` rows (gross rows excluded); while that rate is above
+``open_rate`` (default 0.2, twenty times the 1 % outlier rate of the fault-injection tests) the
+gate is **open**: failing rows are accepted (and enter the reservoir, so the scale grows to the
+new data and the gate closes again), and only gross rows are rejected.
+
+The gate's state is buffers (saved with the learner, so a resumed run gates exactly as the
+uninterrupted one); the reservoir's replacement slots come from a deterministic low-discrepancy
+sequence of the row counter, not from a random generator, for the same reason.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+_GOLDEN = 0.6180339887498949  # frac(n * golden ratio): a low-discrepancy sequence on [0, 1)
+
+
+class OutlierGate(nn.Module):
+    """Rejects gross outliers among rows ``v (N, d)`` (module doc for the test and its rule).
+
+    Args:
+        num_features: ``d`` (``d_in + d_out`` of the learner).
+        sigma: robust z-score above which a row fails (default 12).
+        hard: a row is gross beyond ``hard`` times the range seen (default 1e3).
+        open_rate: failure rate (exponential average) above which the gate opens (default 0.2).
+        horizon: rows of that average (default 200).
+        capacity: reservoir size (default 512).
+        min_rows: accepted rows before the reservoir alone is the reference (default 32).
+        enabled: ``False`` accepts every row (and keeps no statistics).
+        refresh: recompute the reference statistics after this many newly accepted rows
+            (default 16; always while fewer than ``min_rows`` are accepted).
+    """
+
+    def __init__(self, num_features: int, *, sigma: float = 12.0, hard: float = 1e3,
+                 open_rate: float = 0.2, horizon: int = 200, capacity: int = 512,
+                 min_rows: int = 32, enabled: bool = True, refresh: int = 16):
+        super().__init__()
+        name = "OutlierGate"
+        for key, val in (("sigma", sigma), ("hard", hard)):
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not val > 0 \
+                    or not math.isfinite(val):
+                raise ValueError(f"{name}: {key} must be a finite number > 0, got {val!r}")
+        if isinstance(open_rate, bool) or not isinstance(open_rate, (int, float)) \
+                or not 0.0 < open_rate <= 1.0:
+            raise ValueError(f"{name}: open_rate must be in (0, 1], got {open_rate!r}")
+        for key, val, lo in (("horizon", horizon, 1), ("capacity", capacity, 8),
+                             ("min_rows", min_rows, 2), ("refresh", refresh, 1)):
+            if isinstance(val, bool) or not isinstance(val, int) or val < lo:
+                raise ValueError(f"{name}: {key} must be an int >= {lo}, got {val!r}")
+        if not isinstance(enabled, bool):
+            raise ValueError(f"{name}: enabled must be true or false, got {enabled!r}")
+        self.d = int(num_features)
+        self.sigma, self.hard, self.open_rate = float(sigma), float(hard), float(open_rate)
+        self.horizon, self.capacity, self.min_rows = horizon, capacity, min_rows
+        self.enabled, self.refresh = enabled, refresh
+        # a disabled gate keeps no rows (analytic models carry it in their state_dict)
+        self.register_buffer("reservoir", torch.zeros(capacity if enabled else 0, self.d))
+        self.register_buffer("n_accepted", torch.zeros((), dtype=torch.long))
+        self.register_buffer("stats_at", torch.full((), -1, dtype=torch.long))
+        self.register_buffer("median", torch.zeros(self.d))
+        self.register_buffer("scale", torch.ones(self.d))
+        self.register_buffer("range", torch.zeros(self.d))
+        self.register_buffer("rate", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("n_gated", torch.zeros((), dtype=torch.long))
+        self.register_buffer("n_open", torch.zeros((), dtype=torch.long))
+
+    def options(self) -> dict:
+        return dict(sigma=self.sigma, hard=self.hard, open_rate=self.open_rate, horizon=self.horizon,
+                    capacity=self.capacity, min_rows=self.min_rows, enabled=self.enabled,
+                    refresh=self.refresh)
+
+    # ------------------------------------------------------------------ statistics
+    @staticmethod
+    def _robust(ref: torch.Tensor):
+        """Median, ``1.4826 MAD`` and range of ``ref (M, d)``, each ``(d,)``."""
+        med = ref.median(0).values
+        mad = (ref - med).abs().median(0).values
+        return med, 1.4826 * mad, ref.amax(0) - ref.amin(0)
+
+    def _reference(self, v: torch.Tensor):
+        n = min(int(self.n_accepted), self.capacity)
+        if n < self.min_rows:
+            ref = torch.cat([self.reservoir[:n], v.to(self.reservoir.dtype)])
+            if ref.shape[0] < self.min_rows:
+                return None
+            return self._robust(ref)
+        if int(self.stats_at) < 0 or int(self.n_accepted) - int(self.stats_at) >= self.refresh:
+            med, s, r = self._robust(self.reservoir[:n])
+            self.median.copy_(med)
+            self.scale.copy_(s)
+            self.range.copy_(r)
+            self.stats_at.fill_(int(self.n_accepted))
+        return self.median, self.scale, self.range
+
+    def _offer(self, v: torch.Tensor) -> None:
+        """Fold accepted rows ``v (K, d)`` into the reservoir (reservoir sampling, deterministic)."""
+        v = v.to(self.reservoir.dtype)
+        k0, cap = int(self.n_accepted), self.capacity
+        fill = max(0, min(cap - k0, v.shape[0]))
+        if fill:
+            self.reservoir[k0:k0 + fill] = v[:fill]
+        for i in range(fill, v.shape[0]):
+            k = k0 + i + 1  # rows accepted so far, this one included
+            j = int(math.fmod(k * _GOLDEN, 1.0) * k)
+            if j < cap:
+                self.reservoir[j] = v[i]
+        self.n_accepted += v.shape[0]
+
+    # ------------------------------------------------------------------ the gate
+    @torch.no_grad()
+    def forward(self, v: torch.Tensor) -> torch.Tensor:
+        """Test finite rows ``v (N, d)``; return the boolean mask ``(N,)`` of accepted rows.
+
+        Accepted rows enter the reservoir; rejected ones are counted in ``n_gated``.
+        """
+        if v.dim() != 2 or v.shape[-1] != self.d:
+            raise ValueError(f"OutlierGate: rows must have shape (N, {self.d}), got {tuple(v.shape)}")
+        n = v.shape[0]
+        if not self.enabled or n == 0:
+            return torch.ones(n, dtype=torch.bool, device=v.device)
+        ref = self._reference(v)
+        if ref is None:
+            accept = torch.ones(n, dtype=torch.bool, device=v.device)
+        else:
+            med, s, r = ref
+            dev = (v.to(med.dtype) - med).abs()
+            tested = r > 0
+            fail = ((dev > self.sigma * s) & tested).any(-1)
+            gross = ((dev > self.hard * r) & tested).any(-1)
+            plain = fail & ~gross
+            a = 1.0 - (1.0 - 1.0 / self.horizon) ** n
+            self.rate.mul_(1.0 - a).add_(a * float(plain.sum()) / n)
+            is_open = float(self.rate) > self.open_rate
+            accept = ~fail | (plain & is_open)
+            if is_open:
+                self.n_open += int((plain & accept).sum())
+        self.n_gated += int((~accept).sum())
+        self._offer(v[accept])
+        return accept
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
+                              unexpected_keys, error_msgs):
+        # learners saved before the gate existed: start the gate from scratch
+        if not any(k.startswith(prefix) for k in state_dict):
+            return
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
+                                      unexpected_keys, error_msgs)
+
+    def extra_repr(self) -> str:
+        return (f"d={self.d}, sigma={self.sigma}, hard={self.hard}, open_rate={self.open_rate}, "
+                f"enabled={self.enabled}")
