@@ -192,6 +192,7 @@ def test_multirun_sweep_table(tmp_path):
             "goal.n_random=0,1"]
     assert cli.main("reach", run_reach, argv) == 0
     table = (tmp_path / "reach" / "sweep" / "results.md").read_text().splitlines()
-    assert table[0].startswith("| seed | goal.n_random |") and len(table) == 2 + 4
+    assert table[0].startswith("| seed | goal.n_random | status |") and table[6] == ""   # 4 jobs, then the summary
+    assert table[7].startswith("## Over seeds") and table[9].startswith("| goal.n_random | metric | n | mean |")
     assert (tmp_path / "reach" / "sweep" / "results.csv").is_file()
     assert (tmp_path / "reach" / "sweep" / "seed=1,goal.n_random=1" / "metrics.json").is_file()

@@ -5,9 +5,16 @@
 * ``key=value`` overrides a value, ``group=choice`` picks a config group file (``h=gp``,
   ``predictor=lwpr``, ``sim=noisy``), ``+key=value`` adds a key to an options mapping.
 * ``-m`` / ``--multirun`` expands Hydra's sweep syntax (``seed=0,1,2 predictor=mlp,gp``) into the
-  cartesian product, runs each job in turn into ``<out_dir>/<experiment>/<sweep>/<job>`` and
-  gathers every job's ``metrics.json`` into ``results.md`` and ``results.csv`` there.
-* A config error prints one line (``error: <key>: <what is wrong>``) and exits with code 2.
+  cartesian product, runs the jobs with a launcher (``launcher=local`` (default: one process per
+  core; ``launcher.n_jobs=N``) or ``launcher=slurm launcher.partition=... launcher.time=...``:
+  ``experiments/launchers.py``) into ``<out_dir>/<experiment>/<sweep>/<job>`` and gathers every
+  job's ``metrics.json`` into ``results.md`` and ``results.csv`` there (one row per job, with its
+  ``status`` and, for a failed job, its one-line ``error``), plus, when ``seed`` is swept, the
+  statistics over seeds (``experiments/stats.py``) in ``results.md`` and ``results_summary.csv``.
+  A failing job does not stop the others; jobs finished by an earlier run of the same command
+  are skipped, half-done ones resume from their checkpoints.
+* A config error prints one line (``error: <key>: <what is wrong>``) and exits with code 2; a
+  sweep with failed jobs exits with 1 (2 when every failure was a config error found at run time).
 """
 from __future__ import annotations
 
@@ -18,6 +25,7 @@ import io
 import json
 import re
 import sys
+import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -48,30 +56,48 @@ def _job_name(overrides: Sequence[str], swept_keys: Sequence[str]) -> str:
     return re.sub(r"[^A-Za-z0-9_.,=+-]", "_", name)
 
 
-def results_table(rows: list[dict], path_md: Path, path_csv: Path) -> str:
-    """Write the sweep's rows (``overrides + metrics``) as markdown and CSV; return the markdown."""
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "" if v is None else str(v).replace("|", "\\|")
+
+
+def _markdown(rows: list[dict], keys: list[str]) -> str:
+    md = io.StringIO()
+    md.write("| " + " | ".join(keys) + " |\n|" + "|".join("---" for _ in keys) + "|\n")
+    for r in rows:
+        md.write("| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |\n")
+    return md.getvalue()
+
+
+def _write_csv(path: Path, rows: list[dict], keys: list[str]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k) for k in keys})
+
+
+def results_table(rows: list[dict], path_md: Path, path_csv: Path, summary: list[dict] | None = None,
+                  path_summary_csv: Path | None = None) -> str:
+    """Write the sweep's rows (``swept keys + status (+ error) + metrics``) as markdown and CSV,
+    and, given, the ``summary`` over seeds (:func:`~torch_aif.experiments.stats.seed_summary`)
+    below the rows in the markdown and as ``path_summary_csv``; return the markdown."""
     keys: list[str] = []
     for r in rows:
         for k in r:
             if k not in keys:
                 keys.append(k)
-
-    def fmt(v):
-        if isinstance(v, float):
-            return f"{v:.4g}"
-        return "" if v is None else str(v)
-
-    md = io.StringIO()
-    md.write("| " + " | ".join(keys) + " |\n|" + "|".join("---" for _ in keys) + "|\n")
-    for r in rows:
-        md.write("| " + " | ".join(fmt(r.get(k)) for k in keys) + " |\n")
-    path_md.write_text(md.getvalue())
-    with open(path_csv, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k) for k in keys})
-    return md.getvalue()
+    text = _markdown(rows, keys)
+    _write_csv(path_csv, rows, keys)
+    if summary:
+        skeys = list(summary[0].keys())
+        text += ("\n## Over seeds: mean, sample std, 95 % Student-t interval of the mean\n\n"
+                 + _markdown(summary, skeys))
+        if path_summary_csv is not None:
+            _write_csv(path_summary_csv, summary, skeys)
+    path_md.write_text(text)
+    return text
 
 
 def _scalar_metrics(metrics: dict) -> dict:
@@ -88,6 +114,10 @@ def main(experiment: str, run_fn: Callable, argv: Sequence[str] | None = None) -
     """Entry point of ``train/<experiment>.py``; returns the process exit code."""
     args = _parser(experiment).parse_intermixed_args(argv)
     try:
+        from .launchers import parse_launcher
+        launcher, args.overrides, given = parse_launcher(args.overrides)
+        if given and not args.multirun:
+            raise ConfigError("launcher: only a sweep (-m/--multirun) has a launcher")
         if not args.multirun:
             cfg = compose(args.config_name, args.overrides, args.config_dir)
             if args.cfg:
@@ -100,34 +130,53 @@ def main(experiment: str, run_fn: Callable, argv: Sequence[str] | None = None) -
             if metrics.get("run_dir"):
                 print(f"run dir: {metrics['run_dir']}  (metrics.json, config.yaml, tb/, figures)")
             return 0
-        jobs = expand_sweep(args.overrides)
-        swept = [o.split("=", 1)[0].lstrip("+~") for i, o in enumerate(args.overrides)
-                 if len({job[i] for job in jobs}) > 1]
-        sweep_name = next((o.split("=", 1)[1] for o in args.overrides if o.startswith("name=")), "sweep")
-        cfgs = []
-        for job in jobs:  # compose everything first: a bad value fails before any job runs
-            name = f"{sweep_name}/{_job_name(job, swept)}"
-            job = [o for o in job if not o.startswith("name=")] + [f"name={name}"]
-            cfgs.append((job, _compose_job(args, job)))
+        return _multirun(experiment, run_fn, args, launcher)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    rows = []
-    for i, (job, cfg) in enumerate(cfgs):
-        print(f"[{i + 1}/{len(cfgs)}] {' '.join(job)}", file=sys.stderr)
-        _threads(cfg)
-        try:
-            metrics = run_fn(cfg)
-        except ConfigError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        row = {k.split("=", 1)[0]: k.split("=", 1)[1] for k in job if k.split("=", 1)[0] in swept}
-        row.update(_scalar_metrics(metrics))
-        rows.append(row)
-    out = Path(cfgs[0][1].out_dir) / experiment / sweep_name
+
+
+def _multirun(experiment: str, run_fn: Callable, args, launcher) -> int:
+    from .launchers import SweepJob, SweepLog, job_run_dir, run_sweep, speedup_line
+    from .stats import seed_summary
+    jobs = expand_sweep(args.overrides)
+    swept = [o.split("=", 1)[0].lstrip("+~") for i, o in enumerate(args.overrides)
+             if len({job[i] for job in jobs}) > 1]
+    sweep_name = next((o.split("=", 1)[1] for o in args.overrides if o.startswith("name=")), "sweep")
+    sweep_jobs = []
+    for i, job in enumerate(jobs):  # compose everything first: a bad value fails before any job runs
+        label = _job_name(job, swept)
+        name = f"{sweep_name}/{label}"
+        job = [o for o in job if not o.startswith("name=")] + [f"name={name}"]
+        cfg = _compose_job(args, job)
+        values = {k.split("=", 1)[0].lstrip("+~"): k.split("=", 1)[1] for k in job}
+        sweep_jobs.append(SweepJob(i, label, {k: values[k] for k in swept}, cfg, job_run_dir(cfg, experiment)))
+    out = Path(sweep_jobs[0].cfg.out_dir).expanduser() / experiment / sweep_name
     out.mkdir(parents=True, exist_ok=True)
-    print(results_table(rows, out / "results.md", out / "results.csv"))
-    print(f"results: {out / 'results.md'}", file=sys.stderr)
+    log = SweepLog(out / "sweep.log")
+    log(f"sweep {experiment}/{sweep_name}: {len(sweep_jobs)} jobs over {', '.join(swept) or 'nothing'}")
+    t0 = time.perf_counter()
+    outcomes = run_sweep(run_fn, sweep_jobs, launcher, out, name=f"{experiment}-{sweep_name}", log=log)
+    wall = time.perf_counter() - t0
+    any_failed = any(o.status != "ok" for o in outcomes)
+    rows = []
+    for j, o in zip(sweep_jobs, outcomes):
+        row = {**j.swept, "status": o.status}
+        if any_failed:
+            row["error"] = o.error
+        row.update({k: v for k, v in o.metrics.items() if k not in row})
+        rows.append(row)
+    summary = None
+    if "seed" in swept:
+        group = [k for k in swept if k != "seed"]
+        summary = seed_summary(rows, group)   # on the swept values as given (strings)
+    print(results_table(rows, out / "results.md", out / "results.csv", summary, out / "results_summary.csv"))
+    log(speedup_line(outcomes, wall))
+    failed = [o for o in outcomes if o.status != "ok"]
+    if failed:
+        log(f"{len(failed)} of {len(outcomes)} jobs failed; results: {out / 'results.md'}")
+        return 2 if all(o.config_error for o in failed) else 1
+    log(f"results: {out / 'results.md'}")
     return 0
 
 

@@ -139,6 +139,34 @@ def _flat(d: Mapping[str, Any], prefix: str = "") -> dict:
     return out
 
 
+#: config keys (top level) that may differ between a run and its resumption
+IGNORED_ON_RESUME = ("resume", "progress", "threads", "tensorboard", "figures")
+
+
+def config_difference(run_dir: str | Path, config: Mapping[str, Any]):
+    """The first key (sorted) where ``config`` (a dataclass or its container) differs from the
+    ``config.yaml`` saved in ``run_dir``, as ``(key, there, now)``; ``None`` when they agree.
+    The keys of :data:`IGNORED_ON_RESUME` are not compared; a missing ``config.yaml`` is a
+    difference on the key ``config.yaml``."""
+    import dataclasses
+
+    import yaml
+    from omegaconf import OmegaConf
+    old = Path(run_dir) / "config.yaml"
+    if not old.is_file():
+        return ("config.yaml", "<absent>", "<present>")
+    if dataclasses.is_dataclass(config):
+        config = OmegaConf.to_container(OmegaConf.structured(config))
+    prev = _flat(yaml.safe_load(old.read_text()) or {})
+    now = _flat(config)
+    for k in sorted(set(prev) | set(now)):
+        if k.split(".")[0] in IGNORED_ON_RESUME:
+            continue
+        if prev.get(k, "<absent>") != now.get(k, "<absent>"):
+            return (k, prev.get(k, "<absent>"), now.get(k, "<absent>"))
+    return None
+
+
 class Run:
     """One run: its directory, resolved config, tensorboard writer and output files.
 
@@ -149,7 +177,7 @@ class Run:
     which key differs; without ``cfg.resume`` an existing checkpoint is discarded.
     """
 
-    _IGNORED_ON_RESUME = ("resume", "progress", "threads", "tensorboard", "figures")
+    _IGNORED_ON_RESUME = IGNORED_ON_RESUME
 
     def __init__(self, cfg, experiment: str, run_dir: str | Path | None = None):
         from omegaconf import OmegaConf
@@ -163,16 +191,12 @@ class Run:
         old = self.dir / "config.yaml"
         if self.checkpoint_path.exists():
             if cfg.resume and old.exists():
-                import yaml
-                prev = _flat(yaml.safe_load(old.read_text()) or {})
-                now = _flat(self.config_dict)
-                for k in sorted(set(prev) | set(now)):
-                    if k.split(".")[0] in self._IGNORED_ON_RESUME:
-                        continue
-                    if prev.get(k, "<absent>") != now.get(k, "<absent>"):
-                        raise ConfigError(
-                            f"{k}: differs from the checkpointed run in {self.dir} ({prev.get(k, '<absent>')!r} "
-                            f"there, {now.get(k, '<absent>')!r} now); use another name=... or resume=false")
+                diff = config_difference(self.dir, self.config_dict)
+                if diff is not None:
+                    k, there, now = diff
+                    raise ConfigError(
+                        f"{k}: differs from the checkpointed run in {self.dir} ({there!r} "
+                        f"there, {now!r} now); use another name=... or resume=false")
             elif not cfg.resume:
                 self.checkpoint_path.unlink()
         atomic_write_bytes(old, self.config_yaml.encode())
