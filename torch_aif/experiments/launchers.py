@@ -14,12 +14,16 @@ Their schema is :class:`LocalLauncher` / :class:`SlurmLauncher`; a bad value is 
 
 * ``local`` (default): ``joblib.Parallel(n_jobs, backend="loky")``, one fresh worker process per
   core (``n_jobs=0``: the cores this process may use); joblib caps each worker's BLAS/OpenMP
-  threads at ``cores // n_jobs``. ``n_jobs=1`` runs the jobs in this process, in turn.
+  threads at ``cores // n_jobs`` (a config's ``threads > 0`` still sets torch's). ``n_jobs=1``
+  runs the jobs in this process, in turn. The workers' progress bars share the terminal
+  (``progress=false`` for a clean log).
 * ``slurm``: ``submitit.AutoExecutor``, one array job over the sweep (``partition``, ``time`` in
   minutes, ``cpus_per_task``, ``mem``, ``array_parallelism``); a job that SLURM preempts or
   times out is requeued by submitit's checkpoint hook and resumes from its own
   ``checkpoint.pt``. ``cluster=local`` swaps in submitit's ``LocalExecutor`` (every job a local
-  process at once; the tests use it), ``cluster=debug`` its in-process executor.
+  process at once; the tests use it), ``cluster=debug`` its in-process executor. The command
+  waits for the whole array (run it where it may stay, e.g. in tmux on the login node); killed and
+  rerun while jobs of the array are still queued or running, it would submit those again.
 * ``ray`` is not provided: its wheel alone is a ~65 MB download (plus its gRPC/protobuf
   dependencies), and it starts a cluster of daemons per sweep; joblib and submitit already cover
   one machine and a SLURM cluster.
@@ -90,6 +94,9 @@ class SlurmLauncher:
         for k in ("time", "cpus_per_task", "array_parallelism"):
             if getattr(self, k) < 1:
                 raise ConfigError(f"launcher.{k}: must be >= 1, got {getattr(self, k)}")
+        import importlib.util
+        if importlib.util.find_spec("submitit") is None:
+            raise ConfigError("launcher: slurm needs submitit (pip install 'torch_aif[cluster]')")
         if self.cluster not in ("slurm", "local", "debug"):
             raise ConfigError(f"launcher.cluster: must be one of slurm, local, debug, got {self.cluster!r}")
         if self.mem is not None:
@@ -312,10 +319,7 @@ def _sys_path_on_pythonpath():
 
 def _launch_slurm(scfg: SlurmLauncher, run_fn, jobs: Sequence[SweepJob], sweep_dir: Path,
                   name: str) -> Iterator[Outcome]:
-    try:
-        import submitit
-    except ImportError:
-        raise ConfigError("launcher: slurm needs submitit (pip install 'torch_aif[cluster]')") from None
+    import submitit
     folder = Path(scfg.folder).expanduser() if scfg.folder else sweep_dir / ".submitit"
     ex = submitit.AutoExecutor(folder=str(folder / "%j"), cluster=scfg.cluster)
     params: dict[str, Any] = {"timeout_min": scfg.time, "cpus_per_task": scfg.cpus_per_task, "name": name,
@@ -393,7 +397,9 @@ def run_sweep(run_fn: Callable, jobs: Sequence[SweepJob], launcher, sweep_dir: P
 
 def speedup_line(outcomes: Sequence[Outcome], wall_s: float) -> str:
     """The parallel speed-up of this launch: the sum of the jobs' own times (each job's
-    ``wall_time_s`` from its metrics, else the time its call took) over the sweep's wall time."""
+    ``wall_time_s`` from its metrics, else the time its call took) over the sweep's wall time.
+    The jobs' times are measured beside each other, so on a machine they share (or that other
+    work shares) this is an upper bound of the speed-up over running them in turn."""
     ran = [o for o in outcomes if not o.skipped]
     own = [o.metrics.get("wall_time_s") if isinstance(o.metrics.get("wall_time_s"), (int, float))
            else o.time_s for o in ran]
@@ -401,4 +407,4 @@ def speedup_line(outcomes: Sequence[Outcome], wall_s: float) -> str:
     if not ran or wall_s <= 0 or not math.isfinite(total):
         return f"sweep wall time {wall_s:.1f} s"
     return (f"sweep wall time {wall_s:.1f} s for {len(ran)} jobs whose own times sum to {total:.1f} s "
-            f"(speed-up {total / wall_s:.2f}x)")
+            f"(speed-up {total / wall_s:.2f}x, if each job ran as fast alone as beside the others)")
