@@ -209,13 +209,33 @@ def one_line_error(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
 
 
-def execute(run_fn: Callable, cfg: Any, index: int, run_dir: Optional[Path] = None) -> Outcome:
+def _exit_with_parent(parent: int, period_s: float = 1.0) -> None:
+    """In a worker process: a daemon thread that ends this process when ``parent`` is gone (the
+    sweep was killed with SIGKILL, or died), so that no orphan goes on writing into a run
+    directory that a rerun of the sweep resumes (its checkpoints are atomic: an abrupt end is safe)."""
+    import threading
+
+    def watch():
+        while True:
+            time.sleep(period_s)
+            if os.getppid() != parent:
+                os._exit(1)
+    if not getattr(_exit_with_parent, "started", False):
+        threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+        _exit_with_parent.started = True
+
+
+def execute(run_fn: Callable, cfg: Any, index: int, run_dir: Optional[Path] = None,
+            parent: Optional[int] = None) -> Outcome:
     """Run one job (in whatever process the launcher put it); never raises an ``Exception``.
 
     Sets ``torch.set_num_threads(cfg.threads)`` when ``threads > 0``; a failure is returned as
     ``status="failed"`` with its one-line error, its traceback written to ``<run_dir>/error.txt``.
+    ``parent``: the sweep's process id, when this runs in a worker process that must end with it.
     """
     t0 = time.perf_counter()
+    if parent is not None and parent != os.getpid():
+        _exit_with_parent(parent)
     try:
         if getattr(cfg, "threads", 0):
             import torch
@@ -268,16 +288,37 @@ def _launch_local(lcfg: LocalLauncher, run_fn, jobs: Sequence[SweepJob]) -> Iter
         return
     from joblib import Parallel, delayed
     done = set()
+    me = os.getpid()
     try:
-        par = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")
-        for out in par(delayed(execute)(run_fn, j.cfg, j.index, j.run_dir) for j in jobs):
-            done.add(out.index)
-            yield out
+        with _sigterm_as_interrupt():
+            par = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")
+            for out in par(delayed(execute)(run_fn, j.cfg, j.index, j.run_dir, me) for j in jobs):
+                done.add(out.index)
+                yield out
     except Exception as e:  # noqa: BLE001 - a worker died (killed, out of memory): the rest is lost
         err = f"worker process lost ({one_line_error(e)})"
         for j in jobs:
             if j.index not in done:
                 yield Outcome(j.index, "failed", error=err)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (``kill``, a scheduler) raises KeyboardInterrupt in the sweep's process while its
+    workers run, so that joblib stops them as it does on Ctrl-C instead of leaving orphans."""
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 class _SubmititJob:
