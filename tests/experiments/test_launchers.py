@@ -216,3 +216,60 @@ def test_parse_launcher():
     assert cfg == SlurmLauncher(partition="gpu", mem="16G", time=90)
     assert parse_launcher(["seed=1"]) == (LocalLauncher(), ["seed=1"], False)
     assert parse_launcher(["launcher.n_jobs=3", "launcher=local"])[0] == LocalLauncher(n_jobs=3)
+
+
+SLEEPY = '''
+import os, sys, time
+sys.path.insert(0, {root!r})
+from torch_aif.experiments import cli
+
+def sleepy(cfg):
+    from torch_aif.experiments.runs import Run
+    run = Run(cfg, "reach")
+    (run.dir / "pid").write_text(str(os.getpid()))
+    time.sleep(120)
+    return run.finish({{"x": 1.0}})
+
+sys.exit(cli.main("reach", sleepy, sys.argv[1:]))
+'''
+
+
+def _dead(pid):
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            return any(line.startswith("State:") and "Z" in line for line in fh)
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+def test_killed_sweep_leaves_no_workers_behind(tmp_path):
+    # SIGKILL of the sweep's process: its loky workers notice and end within ~1 s, instead of
+    # writing on into run directories that a rerun of the sweep would resume
+    import signal
+    import subprocess
+    import sys
+    import time
+    script = tmp_path / "sleepy.py"
+    script.write_text(SLEEPY.format(root=str(Path(__file__).resolve().parents[2])))
+    proc = subprocess.Popen([sys.executable, str(script), f"out_dir={tmp_path}", "progress=false",
+                             "tensorboard=false", "-m", "seed=0,1", "launcher.n_jobs=2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        pid_files = [tmp_path / "reach" / "sweep" / f"seed={s}" / "pid" for s in (0, 1)]
+        deadline = time.time() + 120
+        while not all(p.is_file() and p.read_text() for p in pid_files):
+            assert time.time() < deadline and proc.poll() is None, "the workers did not start"
+            time.sleep(0.2)
+        workers = [int(p.read_text()) for p in pid_files]
+        assert proc.pid not in workers and not any(_dead(w) for w in workers)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    deadline = time.time() + 10
+    while not all(_dead(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.2)
+    alive = [w for w in workers if not _dead(w)]
+    for w in alive:   # do not leave them behind when the test fails
+        os.kill(w, signal.SIGKILL)
+    assert not alive, "orphaned workers still running"
