@@ -371,3 +371,23 @@ def test_transforms_without_a_prediction_cache_keep_nothing(fresh):
     with torch.no_grad():
         torch.testing.assert_close(q(x0), p(x0), rtol=0, atol=0)
     assert q._pred is not None  # built by the plain call, outside any transform
+
+
+def test_float32_learns_like_float64():
+    """Regression: in float32 the leave-one-out term divided by WE^2 with WE clamped to 1e-30,
+    which underflows to 0 (0/0 = NaN): every field's metric M became NaN on its first update
+    and the model stopped learning (nMSE stuck at the initial value)."""
+    out = {}
+    for dt in (torch.float64, torch.float32):
+        g = torch.Generator().manual_seed(0)
+        x = (torch.rand(600, 2, generator=g) * 4 - 2).to(dt)
+        y = torch.sin(x[:, :1]) * torch.cos(x[:, 1:])
+        p = LWPRPredictor(2, 1).to(dt)
+        for s in range(0, 600, 50):
+            p.update(x[s:s + 50], y[s:s + 50])
+        assert bool(torch.isfinite(p.M[:p.num_rfs]).all())
+        out[dt] = (p.num_rfs, p(x).double(), y.double())
+    assert out[torch.float32][0] == out[torch.float64][0]
+    torch.testing.assert_close(out[torch.float32][1], out[torch.float64][1], rtol=0, atol=1e-4)
+    mse = float(((out[torch.float32][1] - out[torch.float32][2]) ** 2).mean())
+    assert mse < 1e-3

@@ -34,7 +34,7 @@ def inject_outliers(x: torch.Tensor, y: torch.Tensor, kind: str, fraction: float
     rows = torch.randperm(n, generator=generator)[:k].sort().values
     x, y = x.clone(), y.clone()
     if kind == "stuck":
-        y[rows] = y[0]
+        y[rows] = y[0].clone()
     else:
         s = 1e3 if kind == "x1e3" else 1e30
         x[rows] *= s
@@ -49,6 +49,14 @@ def nmse(pred: torch.Tensor, true: torch.Tensor) -> float:
     return float((((pred - true) ** 2).mean(0) / true.var(0).clamp_min(1e-12)).mean())
 
 
+def model_is_finite(predictor) -> bool:
+    """True if every floating parameter and buffer of ``predictor`` is finite (GPyTorch's
+    constraint bounds, ``..._constraint.upper_bound = inf``, are not state and are skipped)."""
+    named = list(predictor.named_parameters()) + list(predictor.named_buffers())
+    return all(bool(torch.isfinite(t).all()) for n, t in named
+               if t.is_floating_point() and "_constraint." not in n)
+
+
 def stream(predictor, x: torch.Tensor, y: torch.Tensor, chunk: int = 100) -> dict:
     """Feed ``x (N, d_in)``, ``y (N, d_out)`` to ``predictor.update`` in chunks, in order.
 
@@ -61,7 +69,5 @@ def stream(predictor, x: torch.Tensor, y: torch.Tensor, chunk: int = 100) -> dic
         st = predictor.update(x[s:s + chunk], y[s:s + chunk])
         gated += st.get("gated", 0.0)
         rejected += st.get("rejected", 0.0)
-        finite = finite and all(bool(torch.isfinite(t).all()) for t in
-                                list(predictor.parameters()) + list(predictor.buffers())
-                                if t.is_floating_point())
+        finite = finite and model_is_finite(predictor)
     return {"gated": gated, "rejected": rejected, "always_finite": finite}

@@ -589,7 +589,8 @@ class LWPRPredictor(Predictor):
             S2, E2 = S * S, ECV * ECV
             ihm = 1.0 / (1.0 - (wl * S2 * P).clamp(max=0.9))   # 1/(1-h), bounded for the first samples
             E.mul_(lr).add_(wl * E2)
-            term = -E / (WE_safe * WE_safe) + (E2 - 2.0 * P * S * RES * H - 2.0 * P * P * S2 * R) / WE_safe
+            # E / WE / WE, not E / WE^2: in float32 _TINY^2 underflows to 0 and 0/0 was NaN
+            term = -E / WE_safe / WE_safe + (E2 - 2.0 * P * S * RES * H - 2.0 * P * P * S2 * R) / WE_safe
             dJ1dw = (term * act[:, :Rm]).sum(-1)
             H.mul_(lr).add_(wl * S * ECV * ihm)
             R.mul_(lr).add_(wl * wl * S2 * E2 * ihm)
