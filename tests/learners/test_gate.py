@@ -124,3 +124,18 @@ def test_set_gate_replaces_and_disables():
     x[5] *= 1e30
     st = p.update(x, torch.randn(200, 1))
     assert st["gated"] == 0.0
+
+
+def test_gate_options_from_the_config():
+    from torch_aif.experiments.build import build_predictor
+    from torch_aif.experiments.config import ConfigError, compose
+    from torch_aif.robot import DEFAULT_URDF, Arm
+    cfg = compose("learn", ["predictor=mlp", "+h.gate.sigma=5.0", "+h.gate.enabled=true"])
+    arm = Arm.from_urdf(DEFAULT_URDF)
+    h = build_predictor(cfg.h, "h", arm, None, torch.float64)
+    assert h.gate.sigma == 5.0 and h.gate.enabled
+    with pytest.raises(ConfigError, match=r"h\.gate\.bogus: unknown option"):
+        compose("learn", ["predictor=mlp", "+h.gate.bogus=1"])
+    bad = compose("learn", ["predictor=mlp", "+h.gate.sigma=-1"])
+    with pytest.raises(ConfigError, match=r"h\.gate: .*sigma"):
+        build_predictor(bad.h, "h", arm, None, torch.float64)

@@ -188,6 +188,11 @@ def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: in
         p = make_predictor(pcfg.kind, d_in, d_out, **opts)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{which}.options: {_msg(e)}") from None
+    if pcfg.gate:
+        try:
+            p.set_gate(**dict(pcfg.gate))
+        except (ValueError, TypeError) as e:
+            raise ConfigError(f"{which}.gate: {_msg(e)}") from None
     return p.to(dtype=dtype, device=device)
 
 

@@ -322,17 +322,23 @@ class OscillatorConfig:
 # ---------------------------------------------------------------------------- learners
 @dataclass
 class PredictorConfig:
-    """One generative model: ``kind`` in mlp | gp | lwpr | analytic, ``options`` for its constructor."""
+    """One generative model: ``kind`` in mlp | gp | lwpr | analytic, ``options`` for its
+    constructor, ``gate`` for its outlier gate (``torch_aif.learners.gate.OutlierGate`` options:
+    ``sigma``, ``hard``, ``open_rate``, ``horizon``, ``capacity``, ``min_rows``, ``enabled``;
+    empty = the defaults)."""
     kind: str = "mlp"
     options: Dict[str, Any] = field(default_factory=dict)
+    gate: Dict[str, Any] = field(default_factory=dict)
 
     def check(self, prefix: str) -> None:
         one_of(prefix, "kind", self.kind, PREDICTOR_KINDS)
         if self.kind == "analytic":
-            if self.options:
-                raise ConfigError(f"{prefix}options: the analytic model takes no options, got "
-                                  f"{sorted(self.options)}")
+            if self.options or self.gate:
+                raise ConfigError(f"{prefix}options: the analytic model takes no options and no "
+                                  f"gate, got {sorted(self.options) + sorted(self.gate)}")
             return
+        from torch_aif.learners.gate import OutlierGate
+        check_kwargs(prefix + "gate.", OutlierGate.__init__, self.gate, skip=("num_features",))
         cls = predictor_class(self.kind)
         if cls is not None:
             check_kwargs(prefix + "options.", cls.__init__, self.options,

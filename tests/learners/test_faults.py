@@ -1,0 +1,84 @@
+"""Fault injection per predictor (issue 14): a 20k-sample stream with 1 % finite outliers ends
+within 2x of the clean stream's held-out nMSE, never non-finite, with the rejected rows counted.
+
+The stream is a smooth trajectory through a 4-D input space (sums of sinusoids, in time order,
+as a robot's exploration stream is) with a smooth 2-D target; the robot's own ``h`` stream is
+measured by ``bench/bench_faults.py`` (README table). MLP runs in the default selection; the GP
+and LWPR streams take tens of seconds each and are marked slow.
+"""
+import math
+
+import pytest
+import torch
+
+from torch_aif.learners import make_predictor
+from torch_aif.learners.faults import FAULT_KINDS, inject_outliers, model_is_finite, nmse, stream
+
+N = 20000
+
+
+def _trajectory(n, seed):
+    g = torch.Generator().manual_seed(seed)
+    t = torch.arange(n, dtype=torch.float64) * 0.01
+    freqs = 0.05 + 0.5 * torch.rand(4, 3, generator=g, dtype=torch.float64)
+    phase = 2 * math.pi * torch.rand(4, 3, generator=g, dtype=torch.float64)
+    x = (torch.sin(t[:, None, None] * freqs * 2 * math.pi + phase).sum(-1) / 2)
+    y = torch.stack([torch.sin(x[:, 0]) * torch.cos(x[:, 1]) + 0.3 * x[:, 2],
+                     torch.tanh(x[:, 1] * x[:, 3]) - 0.2 * x[:, 0] ** 2], -1)
+    return x.float(), y.float()
+
+
+@pytest.fixture(scope="module")
+def data():
+    x, y = _trajectory(N, 0)
+    xe, ye = _trajectory(2000, 1)
+    return x, y, xe, ye
+
+
+def _run(kind, x, y, xe, ye):
+    torch.manual_seed(0)
+    p = make_predictor(kind, 4, 2)
+    st = stream(p, x, y, chunk=100)
+    with torch.no_grad():
+        return nmse(p(xe), ye), st, p
+
+
+_CLEAN = {}
+
+
+def _clean(kind, data):
+    if kind not in _CLEAN:
+        _CLEAN[kind] = _run(kind, *data)[0]
+    return _CLEAN[kind]
+
+
+@pytest.mark.parametrize("kind", [
+    "mlp",
+    pytest.param("gp", marks=pytest.mark.slow),
+    pytest.param("lwpr", marks=pytest.mark.slow),
+])
+@pytest.mark.parametrize("fault", FAULT_KINDS)
+def test_one_percent_outliers_cost_at_most_2x(kind, fault, data):
+    x, y, xe, ye = data
+    clean = _clean(kind, data)
+    assert clean < 0.2                                   # the learner does learn this stream
+    xb, yb, rows = inject_outliers(x, y, fault, 0.01, torch.Generator().manual_seed(2))
+    e, st, p = _run(kind, xb, yb, xe, ye)
+    assert st["always_finite"] and model_is_finite(p)
+    assert e < 2.0 * clean, f"{kind} {fault}: nMSE {e:.3g} vs clean {clean:.3g}"
+    if fault != "stuck":                                 # scaled rows are all caught and counted
+        assert len(rows) - 2 <= st["gated"] <= len(rows) + 20
+        assert int(p.gate.n_gated) == st["gated"]
+
+
+def test_without_the_gate_the_same_outliers_break_the_mlp(data):
+    """The before picture (so the test above can fail): x1e3 rows wreck the MLP's nMSE."""
+    x, y, xe, ye = data
+    clean = _clean("mlp", data)
+    xb, yb, _ = inject_outliers(x, y, "x1e3", 0.01, torch.Generator().manual_seed(2))
+    torch.manual_seed(0)
+    p = make_predictor("mlp", 4, 2)
+    p.set_gate(enabled=False)
+    stream(p, xb, yb, chunk=100)
+    with torch.no_grad():
+        assert nmse(p(xe), ye) > 10 * clean
