@@ -1,4 +1,5 @@
 """MLPPredictor specifics: options, frozen normalisation, replay mixing, continued training."""
+import copy
 import math
 import pytest
 import torch
@@ -26,7 +27,7 @@ def test_factory_builds_mlp_and_names_bad_options():
 
 
 def test_normalisers_freeze_after_warmup():
-    p = MLPPredictor(3, 2, warmup=300).double()
+    p = MLPPredictor(3, 2, warmup=300, steps_per_update=1).double()
     x, y = _data(1000)
     p.update(x[:200], y[:200])
     assert not bool(p.norm_x.frozen)
@@ -183,3 +184,152 @@ def test_readout_mode_round_trips_and_old_checkpoints_load():
         h3.enable_readout_adaptation(window=-1)
     with pytest.raises(ValueError, match="ridge"):
         h3.enable_readout_adaptation(window=10, ridge=0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# the replay-ratio rule, the written-out backpropagation, clipping and rollback (issues 13, 14)
+# ---------------------------------------------------------------------------------------------
+DTYPES = [torch.float32, torch.float64]
+
+
+def test_new_options_are_checked():
+    for bad in (dict(replay_ratio=0.0), dict(replay_ratio=float("inf")), dict(max_grad_norm=-1.0),
+                dict(max_grad_norm=float("nan")), dict(steps_per_update=1.5)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            MLPPredictor(3, 2, **bad)
+    assert MLPPredictor(3, 2).steps_per_update is None          # default: the replay-ratio rule
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_replay_ratio_takes_steps_in_proportion_to_samples(dtype):
+    # 8 rows per sample / 32 rows per step = 1/4 step per sample, owed fractions carried over
+    p = MLPPredictor(3, 2, hidden=(8,), replay_ratio=8.0, batch_size=32, warmup=20).to(dtype)
+    x, y = _data(400, dtype=dtype)
+    counts = []
+    for a, b in ((0, 10), (10, 12), (12, 52), (52, 152), (152, 153)):
+        assert p.steps_for(b - a) == [2, 1, 10, 25, 0][len(counts)]    # predicted before the call
+        counts.append(p.update(x[a:b], y[a:b])["steps"])
+    assert counts == [2.0, 1.0, 10.0, 25.0, 0.0]                       # floor(2.5), floor(.5+.5), ...
+    assert int(p.n_steps) == 38 == math.floor(153 * 8 / 32)
+    assert float(p.step_credit) == 153 * 8 / 32 - 38
+    # an explicit steps_per_update means what it says, whatever the number of samples
+    q = MLPPredictor(3, 2, hidden=(8,), steps_per_update=3, replay_ratio=8.0, batch_size=32).to(dtype)
+    assert [q.update(x[a:b], y[a:b])["steps"] for a, b in ((0, 1), (1, 101))] == [3.0, 3.0]
+    assert float(q.step_credit) == 0.0
+
+
+@pytest.mark.parametrize("activation", ["tanh", "silu", "softplus"])
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_written_out_backprop_equals_autograd(activation, dtype):
+    p = MLPPredictor(3, 2, hidden=(7, 5), activation=activation, seed=3).to(dtype)
+    g = torch.Generator().manual_seed(0)
+    xb = torch.randn(33, 3, generator=g, dtype=torch.float64).to(dtype)
+    yb = torch.randn(33, 2, generator=g, dtype=torch.float64).to(dtype)
+    loss = ((p.net(xb) - yb) ** 2).mean()
+    ref = torch.autograd.grad(loss, list(p.net.parameters()))
+    got = p._loss_and_grads(xb, yb)
+    tol = dict(rtol=1e-5, atol=1e-6) if dtype == torch.float32 else dict(rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(got, loss.detach(), **tol)
+    for r, prm in zip(ref, p.net.parameters()):
+        torch.testing.assert_close(prm.grad, r, **tol)
+
+
+def _grad_norms_seen_by_adam(p):
+    """Wrap the optimiser's step to record the global norm of the gradients it is given."""
+    opt = p._optimizer()
+    seen, step = [], opt.step
+
+    def wrapped(*a, **k):
+        seen.append(float(torch.linalg.vector_norm(torch.stack([q.grad.norm() for q in p.net.parameters()]))))
+        return step(*a, **k)
+    opt.step = wrapped
+    return seen
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_clipping_bounds_the_gradient_of_each_step(dtype):
+    x, y = _data(300, dtype=dtype)
+    y = y * 1e3                                       # far from the init: large gradients
+    for clip in (0.5, 0.0):
+        p = MLPPredictor(3, 2, hidden=(16,), steps_per_update=4, warmup=10, max_grad_norm=clip).to(dtype)
+        p.update(x[:10], y[:10])                      # normalisers see a small sample ...
+        seen = _grad_norms_seen_by_adam(p)
+        stats = p.update(x[10:], y[10:] * 30)         # ... then targets 30x off their scale
+        if clip:
+            assert len(seen) == 4 and max(seen) <= clip * (1 + 1e-5), seen
+            assert stats["grad_norm"] > 10 * clip     # reported before clipping: it did clip
+        else:
+            assert max(seen) > 10 * 0.5, seen         # the same data unclipped: far above the bound
+
+
+def _poison_gradients(p, after_calls=0):
+    """From the (after_calls+1)-th gradient computation on, put an inf into the first weight's grad."""
+    orig, n = p._loss_and_grads, [0]
+
+    def poisoned(xb, yb):
+        loss = orig(xb, yb)
+        n[0] += 1
+        if n[0] > after_calls:
+            p.net[0].weight.grad[0, 0] = float("inf")
+        return loss
+    p._loss_and_grads = poisoned
+
+
+@pytest.mark.parametrize("clip", [1.0, 0.0])
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_non_finite_update_rolls_back_exactly(dtype, clip):
+    x, y = _data(600, dtype=dtype)
+    p = MLPPredictor(3, 2, hidden=(16,), steps_per_update=3, warmup=100, max_grad_norm=clip).to(dtype)
+    p.update(x[:200], y[:200])
+    before = copy.deepcopy(p.state_dict())
+    _poison_gradients(p, after_calls=1)               # the 2nd of this call's 3 steps goes bad
+    stats = p.update(x[200:300], y[200:300])
+    assert stats["rollbacks"] == 1.0 and int(p.n_rollbacks) == 1 and stats["steps"] == 0.0
+    after = p.state_dict()
+    for k, v in before.items():
+        if k.startswith("buffer.") or k in ("n_seen", "n_rollbacks", "_extra_state"):
+            continue                                  # the new samples were stored, the count moved
+        assert torch.equal(after[k], v), k            # parameters, normalisers, n_steps
+    opt_b, opt_a = before["_extra_state"]["optimizer"], after["_extra_state"]["optimizer"]
+    assert opt_b["state"].keys() == opt_a["state"].keys()
+    for i in opt_b["state"]:
+        for k in opt_b["state"][i]:
+            assert torch.equal(opt_a["state"][i][k], opt_b["state"][i][k]), (i, k)
+    # healthy gradients again: the next update trains and stays finite
+    del p._loss_and_grads
+    w = p.net[0].weight.detach().clone()
+    stats = p.update(x[300:], y[300:])
+    assert stats["rollbacks"] == 0.0 and int(p.n_rollbacks) == 1 and math.isfinite(stats["loss"])
+    assert not torch.equal(w, p.net[0].weight) and all(bool(torch.isfinite(t).all()) for t in p.parameters())
+
+
+def test_rollback_of_the_first_update_leaves_no_optimiser_state():
+    x, y = _data(100)
+    p = MLPPredictor(3, 2, hidden=(8,), steps_per_update=2).double()
+    w0 = [t.detach().clone() for t in p.net.parameters()]
+    _poison_gradients(p)
+    assert p.update(x, y)["rollbacks"] == 1.0
+    assert all(torch.equal(a, b) for a, b in zip(w0, p.net.parameters()))
+    assert len(p._optimizer().state) == 0 and int(p.n_steps) == 0
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_new_buffers_round_trip_and_old_checkpoints_load(dtype):
+    x, y = _data(500, dtype=dtype)
+    p = MLPPredictor(3, 2, hidden=(8,), replay_ratio=5.0, batch_size=16, seed=1).to(dtype)
+    p.update(x[:37], y[:37])                          # leaves a fractional credit: 37 * 5 / 16 = 11.5625
+    p.n_rollbacks.fill_(2)
+    sd = p.state_dict()
+    assert float(sd["step_credit"]) == 37 * 5 / 16 - 11 and int(sd["n_rollbacks"]) == 2
+    q = MLPPredictor(3, 2, hidden=(8,), replay_ratio=5.0, batch_size=16, seed=2).to(dtype)
+    q.load_state_dict(sd)
+    assert float(q.step_credit) == float(p.step_credit) and int(q.n_rollbacks) == 2
+    for m in (p, q):
+        assert m.update(x[37:40], y[37:40])["steps"] == 1.0    # floor(.5625 + 3 * 5 / 16) = 1
+        m.update(x[40:], y[40:])
+    with torch.no_grad():
+        assert torch.equal(p(x), q(x))
+    old = {k: v for k, v in sd.items() if k not in ("step_credit", "n_rollbacks")}
+    r = MLPPredictor(3, 2, hidden=(8,), replay_ratio=5.0, batch_size=16).to(dtype)
+    r.load_state_dict(old)                            # a checkpoint from before these buffers
+    assert float(r.step_credit) == 0.0 and int(r.n_rollbacks) == 0
