@@ -360,7 +360,8 @@ def set_learner_knobs(h, **knobs) -> None:
     acting; ``None`` values and knobs the learner does not have are left alone."""
     for name, val in knobs.items():
         if val is not None and hasattr(h, name):
-            setattr(h, name, type(getattr(h, name))(val))
+            cur = getattr(h, name)   # None: the mlp's steps_per_update under its replay-ratio rule
+            setattr(h, name, val if cur is None else type(cur)(val))
 
 
 def enable_readout(h, online) -> None:

@@ -331,6 +331,19 @@ class PredictorConfig:
         if cls is not None:
             check_kwargs(prefix + "options.", cls.__init__, self.options,
                          skip=("in_features", "out_features"))
+        if self.kind == "mlp":
+            check_mlp_training(prefix + "options.", self.options)
+
+
+def check_mlp_training(prefix: str, o: Dict[str, Any]) -> None:
+    """The mlp's training-budget options (``MLPPredictor``): ``steps_per_update`` null (the
+    replay-ratio rule) or an int >= 1, ``replay_ratio`` > 0, ``max_grad_norm`` >= 0 (0 = off)."""
+    if o.get("steps_per_update") is not None:
+        ge(prefix, "steps_per_update", o["steps_per_update"], 1)
+    if "replay_ratio" in o:
+        gt0(prefix, "replay_ratio", o["replay_ratio"])
+    if "max_grad_norm" in o:
+        ge0(prefix, "max_grad_norm", o["max_grad_norm"])
 
 
 def predictor_class(kind: str):
