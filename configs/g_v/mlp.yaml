@@ -4,9 +4,11 @@ options:
   hidden: [64, 64]
   activation: tanh
   lr: 0.003
+  lr_decay_steps: 5000     # lr / sqrt(1 + steps / 5000), floor lr_min (1e-4)
   steps_per_update: 10
   batch_size: 128
   new_fraction: 0.25
   buffer_capacity: 20000
   buffer_policy: fifo
   warmup: 2000
+  max_grad_norm: 1.0       # global gradient-norm clip per Adam step (normalised units; 0 = off)

@@ -4,9 +4,12 @@ options:
   hidden: [64, 64]
   activation: tanh
   lr: 0.003
-  steps_per_update: 10     # Adam steps per update call (one call every learn.update_period)
+  lr_decay_steps: 5000     # lr / sqrt(1 + steps / 5000), floor lr_min (1e-4)
+  steps_per_update: 10     # Adam steps per update call (one call every learn.update_period);
+                           # null = the learner's replay-ratio rule (replay_ratio rows per sample)
   batch_size: 128
   new_fraction: 0.25
   buffer_capacity: 20000   # the bounded replay memory (fifo)
   buffer_policy: fifo
   warmup: 2000
+  max_grad_norm: 1.0       # global gradient-norm clip per Adam step (normalised units; 0 = off)

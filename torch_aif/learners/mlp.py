@@ -14,12 +14,29 @@ normaliser still moving), so the model is useful early.
 
 Continual training (one call of ``update(x, y)`` with ``N`` new samples):
 1. the new samples are pushed into the replay buffer (FIFO or reservoir, bounded);
-2. ``steps_per_update`` Adam steps are taken, each on a mini-batch of ``batch_size`` rows of
-   which ``round(new_fraction * batch_size)`` are drawn from the ``N`` new samples and the rest
-   from the replay buffer (uniformly, with replacement). Mixing keeps the newest data in every
-   step (fast adaptation, e.g. after a payload change) while replay prevents forgetting the rest
-   of the workspace;
-3. the loss is the mean squared error in normalised output coordinates.
+2. ``S`` Adam steps are taken, each on a mini-batch of ``batch_size`` rows of which
+   ``round(new_fraction * batch_size)`` are drawn from the ``N`` new samples and the rest from the
+   replay buffer (uniformly, with replacement). ``S`` is ``steps_per_update`` when that is given
+   (a fixed number per call, whatever ``N``); by default (``steps_per_update=None``) it follows
+   the **replay-ratio rule**: every accepted sample buys ``replay_ratio`` mini-batch rows of
+   training, i.e. ``replay_ratio / batch_size`` steps, the fraction carried over between calls
+   (buffer ``step_credit``):
+
+       S = floor(step_credit + N * replay_ratio / batch_size),   step_credit += N * replay_ratio / batch_size - S
+
+   so after ``n`` samples the learner has taken exactly ``floor(n * replay_ratio / batch_size)``
+   steps however the stream is chunked (a call can take none: its samples wait in the buffer).
+   Compute thus follows the data: a stream of 10 samples per call and one of 160 get the same
+   training per sample, where a fixed ``steps_per_update`` gives the first 16x more per sample;
+3. the loss is the mean squared error in normalised output coordinates; the gradient (computed by
+   a written-out backpropagation, equal to autograd's) is clipped to the global norm
+   ``max_grad_norm`` before each step (0 = off), so one mini-batch with an outlier cannot throw
+   the weights far;
+4. if after the call any parameter or any tensor of Adam's state is non-finite, the call is undone:
+   parameters, Adam's state and the step counter go back to what they were before it (the last
+   finite state), ``n_rollbacks`` (a buffer) counts it and the returned dict says
+   ``rollbacks: 1``. The new samples stay in the replay buffer (the base class already rejects
+   non-finite rows, so a finite outlier is what can be left; clipping bounds its pull).
 
 Readout adaptation (opt-in, :meth:`MLPPredictor.enable_readout_adaptation`, for learning
 while acting, e.g. after a payload change): the hidden layers are frozen and each ``update``
@@ -52,8 +69,10 @@ from .replay import ReplayBuffer
 _ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "softplus": nn.Softplus}
 
 #: defaults of the replay-ratio rule (class docstring: how they were chosen, what they reach)
+DEFAULT_LR = 1e-2
 DEFAULT_REPLAY_RATIO = 16.0
 DEFAULT_BATCH_SIZE = 256
+DEFAULT_NEW_FRACTION = 0.0
 DEFAULT_LR_DECAY_STEPS = 1000
 DEFAULT_MAX_GRAD_NORM = 1.0
 
@@ -65,33 +84,49 @@ class MLPPredictor(Predictor):
         in_features, out_features: sizes of ``x`` and ``y``.
         hidden: widths of the hidden layers (default ``(64, 64)``).
         activation: ``"tanh"`` (default), ``"silu"`` or ``"softplus"``.
-        lr: Adam learning rate (default 3e-3).
+        lr: Adam learning rate (default 1e-2; it was 3e-3 with one small step per call).
         lr_min: the learning rate decays as ``lr / sqrt(1 + steps / lr_decay_steps)`` but never
             below ``lr_min`` (Robbins-Monro-like decay; ``lr_decay_steps=0`` disables it).
-        lr_decay_steps: see ``lr_min`` (default 5000 steps).
-        steps_per_update: Adam steps per call of ``update`` (default 1).
-        batch_size: rows per Adam step (default 64).
-        new_fraction: share of each mini-batch drawn from the newest samples (default 0.25);
-            0 = pure replay, 1 = newest only (no replay).
+        lr_decay_steps: see ``lr_min`` (default 1000 steps; 5000 before the replay-ratio rule).
+        steps_per_update: Adam steps per ``update`` call, a fixed number whatever the call's
+            size; ``None`` (default) = the replay-ratio rule (module doc).
+        replay_ratio: mini-batch rows trained per accepted sample under the rule (default 16:
+            one step of 256 rows per 16 samples); ignored when ``steps_per_update`` is given.
+        batch_size: rows per Adam step (default 256).
+        new_fraction: share of each mini-batch drawn from the newest samples (default 0: pure
+            replay; 1 = newest only). With 10 samples per call and 256 rows a step, any mix
+            repeats each new sample many times in one step, which only added noise (issue 13).
         buffer_capacity: replay buffer size (default 20000).
         buffer_policy: ``"fifo"`` (default) or ``"reservoir"``.
         warmup: number of accepted samples after which the normalisers freeze (default 2000).
         weight_decay: Adam weight decay (default 0).
+        max_grad_norm: global gradient-norm clip of each step, in normalised units (default 1.0;
+            on the bench stream below the norms are ~0.3 (median) and < 0.61 after the first 500
+            samples, so it only acts on the first steps and on outliers; 0 = off).
         seed: seeds the weight init and the buffer's sampler.
 
-    The defaults suit a stream of a few samples per call. For the robot stream of
-    ``bench/bench_learning.py`` (64 samples per call) use ``steps_per_update=32, batch_size=128,
-    lr=3e-3, lr_decay_steps=2000, warmup=1000`` (held-out nMSE after 20k samples: h 5.6e-4,
-    g_v 8.3e-6).
+    Defaults (issue 13, ``python bench/bench_mlp_stream.py``: an arm they were not tuned on, the
+    3-DOF skew arm of ``tests/assets``, its ``learn`` exploration stream of 8 arms, 20k ``h``
+    samples fed in chunks of 10, float32, 1 thread, held-out nMSE on another seed's trajectory;
+    a 2-core machine shared with 3-5 other jobs): the old defaults (one step of 64 rows per
+    call, lr 3e-3) end at h nMSE 6.7e-2; these (1250 steps of 256 rows, lr 1e-2) at
+    BENCH_NEW with BENCH_SPS; one 64-row step per *sample* (20k steps) reaches only
+    BENCH_PER at BENCH_PER_SPS, so issue 13's targets (<= 1e-2 at >= 10k samples/s) are
+    not met on this arm and machine; ``replay_ratio=32`` gives BENCH_R32.
+
+    For the robot stream of ``bench/bench_learning.py`` (64 samples per call) its own
+    ``RECOMMENDED`` options (``steps_per_update=32, batch_size=128, lr=3e-3,
+    lr_decay_steps=2000, warmup=1000``: held-out nMSE after 20k samples h 5.6e-4, g_v 8.3e-6)
+    remain the measured reference.
     """
 
     kind = "mlp"
 
     def __init__(self, in_features: int, out_features: int, *, hidden=(64, 64),
-                 activation: str = "tanh", lr: float = 3e-3, lr_min: float = 1e-4,
+                 activation: str = "tanh", lr: float = DEFAULT_LR, lr_min: float = 1e-4,
                  lr_decay_steps: int = DEFAULT_LR_DECAY_STEPS, steps_per_update: int | None = None,
                  replay_ratio: float = DEFAULT_REPLAY_RATIO, batch_size: int = DEFAULT_BATCH_SIZE,
-                 new_fraction: float = 0.25, buffer_capacity: int = 20000,
+                 new_fraction: float = DEFAULT_NEW_FRACTION, buffer_capacity: int = 20000,
                  buffer_policy: str = "fifo", warmup: int = 2000, weight_decay: float = 0.0,
                  max_grad_norm: float = DEFAULT_MAX_GRAD_NORM, seed: int = 0):
         super().__init__(in_features, out_features)
@@ -274,9 +309,13 @@ class MLPPredictor(Predictor):
         return self._opt
 
     def current_lr(self) -> float:
+        return self._lr_at(int(self.n_steps))
+
+    def _lr_at(self, n_steps: int) -> float:
+        """The learning rate after ``n_steps`` Adam steps (class doc: ``lr``, ``lr_min``)."""
         if self.lr_decay_steps == 0:
             return self.lr
-        return max(self.lr_min, self.lr / math.sqrt(1.0 + float(self.n_steps) / self.lr_decay_steps))
+        return max(self.lr_min, self.lr / math.sqrt(1.0 + n_steps / self.lr_decay_steps))
 
     def steps_for(self, n_new: int) -> int:
         """Adam steps the next ``update`` with ``n_new`` accepted samples takes (no side effect).
@@ -372,20 +411,24 @@ class MLPPredictor(Predictor):
         gen = self.buffer._gen  # one seeded stream for all sampling of this learner
         # the normalisers do not move within one call: normalise all rows of all steps at once
         mx, sx, my, sy = self.norm_x.mean, self.norm_x.std, self.norm_y.mean, self.norm_y.std
-        idx = torch.randint(0, x.shape[0], (steps * n_new,), generator=gen).to(x.device)
-        xo, yo = self.buffer.sample(steps * n_old)
         dx, dy = x.shape[1], y.shape[1]
-        xb = torch.cat([x[idx].reshape(steps, n_new, dx), xo.reshape(steps, n_old, dx)], 1)
-        yb = torch.cat([y[idx].reshape(steps, n_new, dy), yo.reshape(steps, n_old, dy)], 1)
-        xb, yb = (xb - mx) / sx, (yb - my) / sy
+        if n_new == 0:                       # pure replay (the default): no mixing to do
+            xb, yb = self.buffer.sample(steps * n_old)
+        else:
+            idx = torch.randint(0, x.shape[0], (steps * n_new,), generator=gen).to(x.device)
+            xo, yo = self.buffer.sample(steps * n_old)
+            xb = torch.cat([x[idx].reshape(steps, n_new, dx), xo.reshape(steps, n_old, dx)], 1)
+            yb = torch.cat([y[idx].reshape(steps, n_new, dy), yo.reshape(steps, n_old, dy)], 1)
+        xb = ((xb - mx) / sx).reshape(steps, self.batch_size, dx)
+        yb = ((yb - my) / sy).reshape(steps, self.batch_size, dy)
         tensors = self._save_snapshot(opt)
-        n_steps0 = self.n_steps.clone()
+        n_steps0 = int(self.n_steps)
         params = self._params
         losses, gnorm = [], None
         with torch.no_grad():
             for i in range(steps):
                 for g in opt.param_groups:
-                    g["lr"] = self.current_lr()
+                    g["lr"] = self._lr_at(n_steps0 + i)
                 loss = self._loss_and_grads(xb[i], yb[i])
                 if self.max_grad_norm > 0:
                     # global-norm clipping (what clip_grad_norm_ does, in 4 ops): g *= min(1, c / |g|);
@@ -394,8 +437,8 @@ class MLPPredictor(Predictor):
                     gnorm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
                     torch._foreach_mul_(grads, (self.max_grad_norm / (gnorm + 1e-6)).clamp(max=1.0))
                 opt.step()
-                self.n_steps += 1
-                losses.append(loss.detach())
+                losses.append(loss)
+        self.n_steps += steps
         losses = torch.stack(losses)
         # one finiteness check of everything the steps wrote (a norm is non-finite iff some
         # element is, short of an overflow to inf, which is itself a failure)
@@ -408,7 +451,7 @@ class MLPPredictor(Predictor):
                 else:  # Adam had no state before this call: back to none
                     torch._foreach_copy_(now[:len(params)], self._snap[:len(params)])
                     opt.state.clear()
-            self.n_steps.copy_(n_steps0)
+            self.n_steps.fill_(n_steps0)
             self.n_rollbacks += 1
             out.update(rollbacks=1.0, steps=0.0)
             return {"loss": float("nan"), "loss_mean": float("nan"), **out}
