@@ -174,6 +174,7 @@ class MLPPredictor(Predictor):
             d = h
         layers.append(nn.Linear(d, out_features))
         self.net = nn.Sequential(*layers)
+        self._lins = [m for m in self.net if isinstance(m, nn.Linear)]  # same objects after .to()
         with torch.no_grad():  # seeded init (same scheme as nn.Linear's default, but reproducible)
             for m in self.net:
                 if isinstance(m, nn.Linear):
@@ -336,14 +337,17 @@ class MLPPredictor(Predictor):
                 ts += [st[k] for k in sorted(st) if torch.is_tensor(st[k])]
         return ts
 
+    @torch.no_grad()
     def _save_snapshot(self, opt) -> list:
+        """Copy the parameters and Adam's state into preallocated tensors; return the originals.
+
+        (Re)allocated when the state's layout changes (Adam's first step adds its moments; a
+        dtype/device move rebuilds the optimiser, which drops ``_snap``)."""
         ts = self._state_tensors(opt)
-        if (self._snap is None or len(self._snap) != len(ts)
-                or any(a.shape != b.shape or a.dtype != b.dtype for a, b in zip(self._snap, ts))):
-            self._snap = [t.detach().clone() for t in ts]
+        if self._snap is None or len(self._snap) != len(ts):
+            self._snap = [t.clone() for t in ts]
         else:
-            with torch.no_grad():
-                torch._foreach_copy_(self._snap, [t.detach() for t in ts])
+            torch._foreach_copy_(self._snap, ts)
         return ts
 
     @torch.no_grad()
@@ -352,7 +356,7 @@ class MLPPredictor(Predictor):
         ``.grad``. Backpropagation written out for the ``Linear -> act -> ... -> Linear`` stack
         (a handful of matrix products instead of autograd's graph: ~2-3x less time per step at
         these sizes; ``tests/learners/test_mlp.py`` checks it against autograd)."""
-        lins = self.net[::2]
+        lins = self._lins
         act = self.activation
         inputs, saved = [], []
         h = xb
@@ -442,8 +446,7 @@ class MLPPredictor(Predictor):
         losses = torch.stack(losses)
         # one finiteness check of everything the steps wrote (a norm is non-finite iff some
         # element is, short of an overflow to inf, which is itself a failure)
-        if not bool(torch.isfinite(torch.stack(torch._foreach_norm(
-                [t.detach() for t in self._state_tensors(opt) if t.is_floating_point()]))).all()):
+        if not bool(torch.isfinite(torch.stack(torch._foreach_norm(self._state_tensors(opt)))).all()):
             with torch.no_grad():
                 now = self._state_tensors(opt)
                 if len(now) == len(tensors):

@@ -127,6 +127,14 @@ class ReplayBuffer(nn.Module):
     def _add_fifo(self, x: torch.Tensor, y: torch.Tensor) -> None:
         m, cap = x.shape[0], self.capacity
         start = int(self.n_added)
+        s0 = start % cap
+        if s0 + m <= cap:  # no wrap-around: contiguous slots (copies instead of index_put)
+            self.x[s0:s0 + m] = x
+            self.y[s0:s0 + m] = y
+            torch.arange(start, start + m, out=self.stamp[s0:s0 + m])
+            self.n_added += m
+            self.size.fill_(min(cap, start + m))
+            return
         gidx = torch.arange(start, start + m, device=x.device)
         if m > cap:  # only the newest `cap` rows can survive
             x, y, gidx = x[-cap:], y[-cap:], gidx[-cap:]
