@@ -108,11 +108,13 @@ class MLPPredictor(Predictor):
     Defaults (issue 13, ``python bench/bench_mlp_stream.py``: an arm they were not tuned on, the
     3-DOF skew arm of ``tests/assets``, its ``learn`` exploration stream of 8 arms, 20k ``h``
     samples fed in chunks of 10, float32, 1 thread, held-out nMSE on another seed's trajectory;
-    a 2-core machine shared with 3-5 other jobs): the old defaults (one step of 64 rows per
-    call, lr 3e-3) end at h nMSE 6.7e-2; these (1250 steps of 256 rows, lr 1e-2) at
-    BENCH_NEW with BENCH_SPS; one 64-row step per *sample* (20k steps) reaches only
-    BENCH_PER at BENCH_PER_SPS, so issue 13's targets (<= 1e-2 at >= 10k samples/s) are
-    not met on this arm and machine; ``replay_ratio=32`` gives BENCH_R32.
+    a 2-core machine shared with 3-5 other jobs, so throughputs are lower bounds): the old
+    defaults (one step of 64 rows per call, lr 3e-3, 2000 steps) end at h nMSE 6.7e-2 at
+    4.0-4.4k samples/s; these (1250 steps of 256 rows, lr 1e-2) at 3.9e-2 at 5.1-7.8k samples/s
+    (wall / CPU time); one 64-row step per *sample* (20k steps) reaches only 2.0e-2, at 1.5k
+    samples/s; ``replay_ratio=32``: 3.1e-2 at ~4.5k samples/s. On the planar 2-link arm: old
+    5.1e-2, these 2.8e-2. Issue 13's targets (<= 1e-2 at >= 10k samples/s) are *not* met on these
+    streams and this machine (not even the accuracy alone at 20x the compute).
 
     For the robot stream of ``bench/bench_learning.py`` (64 samples per call) its own
     ``RECOMMENDED`` options (``steps_per_update=32, batch_size=128, lr=3e-3,
