@@ -194,7 +194,9 @@ class MLPPredictor(Predictor):
         # updates whose result was non-finite and were undone (parameters + Adam state restored)
         self.register_buffer("n_rollbacks", torch.zeros((), dtype=torch.long))
         self._snap = None       # preallocated copies of the parameters and Adam state (rollback)
-        self._last_loss = float("nan")
+        # the last step's loss, for calls that take no step; in a dict, not a float attribute:
+        # FastAgent keys its traced graphs on a module's plain int/float/bool/str attributes
+        self._last = {"loss": float("nan")}
         self._opt = None  # created lazily so it follows .to() of the parameters
         self._opt_key = None
         self._register_readout(0)
@@ -411,7 +413,7 @@ class MLPPredictor(Predictor):
         out = {"lr": self.current_lr(), "steps": float(steps), "buffer": float(len(self.buffer)),
                "rollbacks": 0.0, "grad_norm": float("nan")}
         if steps == 0:
-            return {"loss": self._last_loss, "loss_mean": self._last_loss, **out}
+            return {"loss": self._last["loss"], "loss_mean": self._last["loss"], **out}
         n_new = int(round(self.new_fraction * self.batch_size))
         n_old = self.batch_size - n_new
         gen = self.buffer._gen  # one seeded stream for all sampling of this learner
@@ -460,9 +462,9 @@ class MLPPredictor(Predictor):
             self.n_rollbacks += 1
             out.update(rollbacks=1.0, steps=0.0)
             return {"loss": float("nan"), "loss_mean": float("nan"), **out}
-        self._last_loss = float(losses[-1])
+        self._last["loss"] = float(losses[-1])
         out.update(lr=self.current_lr(), grad_norm=float(gnorm) if gnorm is not None else float("nan"))
-        return {"loss": self._last_loss, "loss_mean": float(losses.mean()), **out}
+        return {"loss": self._last["loss"], "loss_mean": float(losses.mean()), **out}
 
     def forget_samples(self) -> int:
         """Clear the replay buffer (after a change of the body; see ``learners.change``)."""
