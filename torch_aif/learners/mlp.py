@@ -9,8 +9,9 @@ Normalisation: ``norm_x`` and ``norm_y`` are :class:`RunningNormalizer` s that o
 *in normalised coordinates*; a normaliser that keeps moving changes the function the weights
 encode under them, so the network (and Adam's moment estimates) would keep chasing a moving
 coordinate system. After a few thousand samples of exploration the mean/std are known to a few
-percent, which is all normalisation needs. Training starts at the first sample (with the
-normaliser still moving), so the model is useful early.
+percent, which is all normalisation needs. Training starts with the first call that is owed a
+step (the 16th sample under the default rule; the first call with ``steps_per_update``), with
+the normaliser still moving, so the model is useful early.
 
 Continual training (one call of ``update(x, y)`` with ``N`` new samples):
 1. the new samples are pushed into the replay buffer (FIFO or reservoir, bounded);
