@@ -9,17 +9,35 @@ Normalisation: ``norm_x`` and ``norm_y`` are :class:`RunningNormalizer` s that o
 *in normalised coordinates*; a normaliser that keeps moving changes the function the weights
 encode under them, so the network (and Adam's moment estimates) would keep chasing a moving
 coordinate system. After a few thousand samples of exploration the mean/std are known to a few
-percent, which is all normalisation needs. Training starts at the first sample (with the
-normaliser still moving), so the model is useful early.
+percent, which is all normalisation needs. Training starts with the first call that is owed a
+step (the 16th sample under the default rule; the first call with ``steps_per_update``), with
+the normaliser still moving, so the model is useful early.
 
 Continual training (one call of ``update(x, y)`` with ``N`` new samples):
 1. the new samples are pushed into the replay buffer (FIFO or reservoir, bounded);
-2. ``steps_per_update`` Adam steps are taken, each on a mini-batch of ``batch_size`` rows of
-   which ``round(new_fraction * batch_size)`` are drawn from the ``N`` new samples and the rest
-   from the replay buffer (uniformly, with replacement). Mixing keeps the newest data in every
-   step (fast adaptation, e.g. after a payload change) while replay prevents forgetting the rest
-   of the workspace;
-3. the loss is the mean squared error in normalised output coordinates.
+2. ``S`` Adam steps are taken, each on a mini-batch of ``batch_size`` rows of which
+   ``round(new_fraction * batch_size)`` are drawn from the ``N`` new samples and the rest from the
+   replay buffer (uniformly, with replacement). ``S`` is ``steps_per_update`` when that is given
+   (a fixed number per call, whatever ``N``); by default (``steps_per_update=None``) it follows
+   the **replay-ratio rule**: every accepted sample buys ``replay_ratio`` mini-batch rows of
+   training, i.e. ``replay_ratio / batch_size`` steps, the fraction carried over between calls
+   (buffer ``step_credit``):
+
+       S = floor(step_credit + N * replay_ratio / batch_size),   step_credit += N * replay_ratio / batch_size - S
+
+   so after ``n`` samples the learner has taken exactly ``floor(n * replay_ratio / batch_size)``
+   steps however the stream is chunked (a call can take none: its samples wait in the buffer).
+   Compute thus follows the data: a stream of 10 samples per call and one of 160 get the same
+   training per sample, where a fixed ``steps_per_update`` gives the first 16x more per sample;
+3. the loss is the mean squared error in normalised output coordinates; the gradient (computed by
+   a written-out backpropagation, equal to autograd's) is clipped to the global norm
+   ``max_grad_norm`` before each step (0 = off), so one mini-batch with an outlier cannot throw
+   the weights far;
+4. if after the call any parameter or any tensor of Adam's state is non-finite, the call is undone:
+   parameters, Adam's state and the step counter go back to what they were before it (the last
+   finite state), ``n_rollbacks`` (a buffer) counts it and the returned dict says
+   ``rollbacks: 1``. The new samples stay in the replay buffer (the base class already rejects
+   non-finite rows, so a finite outlier is what can be left; clipping bounds its pull).
 
 Readout adaptation (opt-in, :meth:`MLPPredictor.enable_readout_adaptation`, for learning
 while acting, e.g. after a payload change): the hidden layers are frozen and each ``update``
@@ -51,6 +69,14 @@ from .replay import ReplayBuffer
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "softplus": nn.Softplus}
 
+#: defaults of the replay-ratio rule (class docstring: how they were chosen, what they reach)
+DEFAULT_LR = 1e-2
+DEFAULT_REPLAY_RATIO = 16.0
+DEFAULT_BATCH_SIZE = 256
+DEFAULT_NEW_FRACTION = 0.0
+DEFAULT_LR_DECAY_STEPS = 1000
+DEFAULT_MAX_GRAD_NORM = 1.0
+
 
 class MLPPredictor(Predictor):
     """Multi-layer perceptron predictor ``(..., in_features) -> (..., out_features)``.
@@ -59,34 +85,53 @@ class MLPPredictor(Predictor):
         in_features, out_features: sizes of ``x`` and ``y``.
         hidden: widths of the hidden layers (default ``(64, 64)``).
         activation: ``"tanh"`` (default), ``"silu"`` or ``"softplus"``.
-        lr: Adam learning rate (default 3e-3).
+        lr: Adam learning rate (default 1e-2; it was 3e-3 with one small step per call).
         lr_min: the learning rate decays as ``lr / sqrt(1 + steps / lr_decay_steps)`` but never
             below ``lr_min`` (Robbins-Monro-like decay; ``lr_decay_steps=0`` disables it).
-        lr_decay_steps: see ``lr_min`` (default 5000 steps).
-        steps_per_update: Adam steps per call of ``update`` (default 1).
-        batch_size: rows per Adam step (default 64).
-        new_fraction: share of each mini-batch drawn from the newest samples (default 0.25);
-            0 = pure replay, 1 = newest only (no replay).
+        lr_decay_steps: see ``lr_min`` (default 1000 steps; 5000 before the replay-ratio rule).
+        steps_per_update: Adam steps per ``update`` call, a fixed number whatever the call's
+            size; ``None`` (default) = the replay-ratio rule (module doc).
+        replay_ratio: mini-batch rows trained per accepted sample under the rule (default 16:
+            one step of 256 rows per 16 samples); ignored when ``steps_per_update`` is given.
+        batch_size: rows per Adam step (default 256).
+        new_fraction: share of each mini-batch drawn from the newest samples (default 0: pure
+            replay; 1 = newest only). With 10 samples per call and 256 rows a step, any mix
+            repeats each new sample many times in one step, which only added noise (issue 13).
         buffer_capacity: replay buffer size (default 20000).
         buffer_policy: ``"fifo"`` (default) or ``"reservoir"``.
         warmup: number of accepted samples after which the normalisers freeze (default 2000).
         weight_decay: Adam weight decay (default 0).
+        max_grad_norm: global gradient-norm clip of each step, in normalised units (default 1.0;
+            on the bench stream below the norms are ~0.3 (median) and < 0.61 after the first 500
+            samples, so it only acts on the first steps and on outliers; 0 = off).
         seed: seeds the weight init and the buffer's sampler.
 
-    The defaults suit a stream of a few samples per call. For the robot stream of
-    ``bench/bench_learning.py`` (64 samples per call) use ``steps_per_update=32, batch_size=128,
-    lr=3e-3, lr_decay_steps=2000, warmup=1000`` (held-out nMSE after 20k samples: h 5.6e-4,
-    g_v 8.3e-6).
+    Defaults (issue 13, ``python bench/bench_mlp_stream.py``: an arm they were not tuned on, the
+    3-DOF skew arm of ``tests/assets``, its ``learn`` exploration stream of 8 arms, 20k ``h``
+    samples fed in chunks of 10, float32, 1 thread, held-out nMSE on another seed's trajectory;
+    a 2-core machine shared with 3-5 other jobs, so throughputs are lower bounds): the old
+    defaults (one step of 64 rows per call, lr 3e-3, 2000 steps) end at h nMSE 6.7e-2 at
+    4.0-4.4k samples/s; these (1250 steps of 256 rows, lr 1e-2) at 3.9e-2 at 5.1-7.8k samples/s
+    (wall / CPU time); one 64-row step per *sample* (20k steps) reaches only 2.0e-2, at 1.5k
+    samples/s; ``replay_ratio=32``: 3.1e-2 at ~4.5k samples/s. On the planar 2-link arm: old
+    5.1e-2, these 2.8e-2. Issue 13's targets (<= 1e-2 at >= 10k samples/s) are *not* met on these
+    streams and this machine (not even the accuracy alone at 20x the compute).
+
+    For the robot stream of ``bench/bench_learning.py`` (64 samples per call) its own
+    ``RECOMMENDED`` options (``steps_per_update=32, batch_size=128, lr=3e-3,
+    lr_decay_steps=2000, warmup=1000``: held-out nMSE after 20k samples h 5.6e-4, g_v 8.3e-6)
+    remain the measured reference.
     """
 
     kind = "mlp"
 
     def __init__(self, in_features: int, out_features: int, *, hidden=(64, 64),
-                 activation: str = "tanh", lr: float = 3e-3, lr_min: float = 1e-4,
-                 lr_decay_steps: int = 5000, steps_per_update: int = 1, batch_size: int = 64,
-                 new_fraction: float = 0.25, buffer_capacity: int = 20000,
+                 activation: str = "tanh", lr: float = DEFAULT_LR, lr_min: float = 1e-4,
+                 lr_decay_steps: int = DEFAULT_LR_DECAY_STEPS, steps_per_update: int | None = None,
+                 replay_ratio: float = DEFAULT_REPLAY_RATIO, batch_size: int = DEFAULT_BATCH_SIZE,
+                 new_fraction: float = DEFAULT_NEW_FRACTION, buffer_capacity: int = 20000,
                  buffer_policy: str = "fifo", warmup: int = 2000, weight_decay: float = 0.0,
-                 seed: int = 0):
+                 max_grad_norm: float = DEFAULT_MAX_GRAD_NORM, seed: int = 0):
         super().__init__(in_features, out_features)
         if activation not in _ACTIVATIONS:
             raise ValueError(f"MLPPredictor: unknown activation {activation!r}; valid: "
@@ -98,8 +143,17 @@ class MLPPredictor(Predictor):
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
                 raise ValueError(f"MLPPredictor: {name} must be a positive number, got {val!r}")
         for name, val in (("steps_per_update", steps_per_update), ("batch_size", batch_size)):
+            if name == "steps_per_update" and val is None:
+                continue
             if not isinstance(val, int) or isinstance(val, bool) or val < 1:
                 raise ValueError(f"MLPPredictor: {name} must be an int >= 1, got {val!r}")
+        if not (isinstance(replay_ratio, (int, float)) and not isinstance(replay_ratio, bool)
+                and math.isfinite(replay_ratio) and replay_ratio > 0):
+            raise ValueError(f"MLPPredictor: replay_ratio must be a finite number > 0, got {replay_ratio!r}")
+        if not (isinstance(max_grad_norm, (int, float)) and not isinstance(max_grad_norm, bool)
+                and math.isfinite(max_grad_norm) and max_grad_norm >= 0):
+            raise ValueError(f"MLPPredictor: max_grad_norm must be a finite number >= 0 (0 = off), "
+                             f"got {max_grad_norm!r}")
         for name, val in (("lr_decay_steps", lr_decay_steps), ("warmup", warmup)):
             if not isinstance(val, int) or isinstance(val, bool) or val < 0:
                 raise ValueError(f"MLPPredictor: {name} must be an int >= 0, got {val!r}")
@@ -109,6 +163,8 @@ class MLPPredictor(Predictor):
         self.activation = activation
         self.lr, self.lr_min, self.lr_decay_steps = float(lr), float(lr_min), lr_decay_steps
         self.steps_per_update = steps_per_update
+        self.replay_ratio = float(replay_ratio)
+        self.max_grad_norm = float(max_grad_norm)
         self.batch_size = batch_size
         self.new_fraction = float(new_fraction)
         self.warmup = warmup
@@ -121,6 +177,7 @@ class MLPPredictor(Predictor):
             d = h
         layers.append(nn.Linear(d, out_features))
         self.net = nn.Sequential(*layers)
+        self._lins = [m for m in self.net if isinstance(m, nn.Linear)]  # same objects after .to()
         with torch.no_grad():  # seeded init (same scheme as nn.Linear's default, but reproducible)
             for m in self.net:
                 if isinstance(m, nn.Linear):
@@ -132,6 +189,15 @@ class MLPPredictor(Predictor):
         self.buffer = ReplayBuffer(buffer_capacity, in_features, out_features,
                                    policy=buffer_policy, seed=int(seed) + 1)
         self.register_buffer("n_steps", torch.zeros((), dtype=torch.long))
+        # replay-ratio rule: fractional Adam steps owed (carried between calls, so the count is
+        # exactly floor(replay_ratio * n_seen / batch_size) over the stream); float64 for exactness
+        self.register_buffer("step_credit", torch.zeros((), dtype=torch.float64))
+        # updates whose result was non-finite and were undone (parameters + Adam state restored)
+        self.register_buffer("n_rollbacks", torch.zeros((), dtype=torch.long))
+        self._snap = None       # preallocated copies of the parameters and Adam state (rollback)
+        # the last step's loss, for calls that take no step; in a dict, not a float attribute:
+        # FastAgent keys its traced graphs on a module's plain int/float/bool/str attributes
+        self._last = {"loss": float("nan")}
         self._opt = None  # created lazily so it follows .to() of the parameters
         self._opt_key = None
         self._register_readout(0)
@@ -155,6 +221,9 @@ class MLPPredictor(Predictor):
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # the readout window's size comes with the checkpoint (so a checkpoint written in readout
         # mode restores the mode); a checkpoint from before the mode existed loads with it off
+        # buffers added after the first checkpoints were written (issue 13/14): absent = fresh
+        state_dict.setdefault(prefix + "step_credit", torch.zeros((), dtype=torch.float64))
+        state_dict.setdefault(prefix + "n_rollbacks", torch.zeros((), dtype=torch.long))
         ro = {n: state_dict.get(prefix + n) for n in self._READOUT_BUFFERS}
         if ro["ro_phi"] is None:
             for n in self._READOUT_BUFFERS:
@@ -212,7 +281,7 @@ class MLPPredictor(Predictor):
             lin.weight.copy_(theta[:, :-1].to(lin.weight.dtype))
             lin.bias.copy_(theta[:, -1].to(lin.bias.dtype))
             resid = float(((P @ theta.T - T) ** 2).mean())
-        return {"loss": resid, "loss_mean": resid, "lr": 0.0, "steps": 0.0,
+        return {"loss": resid, "loss_mean": resid, "lr": 0.0, "steps": 0.0, "rollbacks": 0.0,
                 "buffer": float(len(self.buffer)), "readout_window": float(n)}
 
     # ------------------------------------------------------------------ forward
@@ -228,17 +297,101 @@ class MLPPredictor(Predictor):
             self._opt_key = (w.dtype, w.device)
             if self._opt is not None:  # keep Adam's moments across a dtype/device move
                 self._pending_opt_state = self._opt.state_dict()
-            self._opt = torch.optim.Adam(self.net.parameters(), lr=self.lr,
-                                         weight_decay=self.weight_decay)
+            try:  # the fused kernel: ~25 % less time per step at these sizes (same algorithm)
+                self._opt = torch.optim.Adam(self.net.parameters(), lr=self.lr,
+                                             weight_decay=self.weight_decay, fused=True)
+                fused = True
+            except (RuntimeError, TypeError, ValueError):  # older torch / unsupported device
+                self._opt = torch.optim.Adam(self.net.parameters(), lr=self.lr,
+                                             weight_decay=self.weight_decay)
+                fused = False
             if getattr(self, "_pending_opt_state", None) is not None:
                 self._opt.load_state_dict(self._pending_opt_state)
                 self._pending_opt_state = None
+                for g in self._opt.param_groups:  # a saved group carries the saver's choice
+                    g["fused"], g["foreach"] = (True, None) if fused else (None, g.get("foreach"))
+            self._snap = None
+            self._params = list(self.net.parameters())
         return self._opt
 
     def current_lr(self) -> float:
+        return self._lr_at(int(self.n_steps))
+
+    def _lr_at(self, n_steps: int) -> float:
+        """The learning rate after ``n_steps`` Adam steps (class doc: ``lr``, ``lr_min``)."""
         if self.lr_decay_steps == 0:
             return self.lr
-        return max(self.lr_min, self.lr / math.sqrt(1.0 + float(self.n_steps) / self.lr_decay_steps))
+        return max(self.lr_min, self.lr / math.sqrt(1.0 + n_steps / self.lr_decay_steps))
+
+    def steps_for(self, n_new: int) -> int:
+        """Adam steps the next ``update`` with ``n_new`` accepted samples takes (no side effect).
+
+        Explicit ``steps_per_update``: that many. Otherwise the replay-ratio rule
+        ``floor(step_credit + n_new * replay_ratio / batch_size)`` (class docstring).
+        """
+        if self.steps_per_update is not None:
+            return int(self.steps_per_update)
+        return int(math.floor(float(self.step_credit) + n_new * self.replay_ratio / self.batch_size))
+
+    def _state_tensors(self, opt) -> list:
+        """Parameters, then every tensor of Adam's state (what a rollback restores)."""
+        ts = list(self._params)
+        for p in self._params:
+            st = opt.state.get(p)
+            if st:
+                ts += [st[k] for k in sorted(st) if torch.is_tensor(st[k])]
+        return ts
+
+    @torch.no_grad()
+    def _save_snapshot(self, opt) -> list:
+        """Copy the parameters and Adam's state into preallocated tensors; return the originals.
+
+        (Re)allocated when the state's layout changes (Adam's first step adds its moments; a
+        dtype/device move rebuilds the optimiser, which drops ``_snap``)."""
+        ts = self._state_tensors(opt)
+        if self._snap is None or len(self._snap) != len(ts):
+            self._snap = [t.clone() for t in ts]
+        else:
+            torch._foreach_copy_(self._snap, ts)
+        return ts
+
+    @torch.no_grad()
+    def _loss_and_grads(self, xb: torch.Tensor, yb: torch.Tensor) -> torch.Tensor:
+        """MSE of ``net(xb)`` against ``yb`` (both normalised, ``(B, d)``); writes each parameter's
+        ``.grad``. Backpropagation written out for the ``Linear -> act -> ... -> Linear`` stack
+        (a handful of matrix products instead of autograd's graph: ~2-3x less time per step at
+        these sizes; ``tests/learners/test_mlp.py`` checks it against autograd)."""
+        lins = self._lins
+        act = self.activation
+        inputs, saved = [], []
+        h = xb
+        for j, lin in enumerate(lins):
+            inputs.append(h)
+            z = torch.addmm(lin.bias, h, lin.weight.t())
+            if j == len(lins) - 1:
+                h = z
+            elif act == "tanh":
+                h = torch.tanh(z)
+                saved.append(h)
+            elif act == "silu":
+                sg = torch.sigmoid(z)
+                h = z * sg
+                saved.append(sg * (1 + z * (1 - sg)))
+            else:  # softplus (beta 1): derivative sigmoid(z)
+                h = nn.functional.softplus(z)
+                saved.append(torch.sigmoid(z))
+        r = h - yb
+        loss = (r * r).mean()
+        g = r * (2.0 / r.numel())
+        for j in range(len(lins) - 1, -1, -1):
+            lin = lins[j]
+            lin.weight.grad = g.t() @ inputs[j]
+            lin.bias.grad = g.sum(0)
+            if j > 0:
+                g = g @ lin.weight
+                d = saved[j - 1]
+                g = g - g * d * d if act == "tanh" else g * d
+        return loss
 
     def _update(self, x: torch.Tensor, y: torch.Tensor) -> dict:
         """Push ``x (N, d_in)``, ``y (N, d_out)`` into the buffer and take the Adam steps."""
@@ -255,27 +408,64 @@ class MLPPredictor(Predictor):
         if self.readout_window > 0 and bool(self.norm_x.frozen):
             return self._update_readout(x, y)
         opt = self._optimizer()
+        steps = self.steps_for(x.shape[0])
+        if self.steps_per_update is None:
+            self.step_credit.add_(x.shape[0] * self.replay_ratio / self.batch_size - steps)
+        out = {"lr": self.current_lr(), "steps": float(steps), "buffer": float(len(self.buffer)),
+               "rollbacks": 0.0, "grad_norm": float("nan")}
+        if steps == 0:
+            return {"loss": self._last["loss"], "loss_mean": self._last["loss"], **out}
         n_new = int(round(self.new_fraction * self.batch_size))
         n_old = self.batch_size - n_new
         gen = self.buffer._gen  # one seeded stream for all sampling of this learner
-        losses = []
-        with torch.enable_grad():
-            for _ in range(self.steps_per_update):
-                idx = torch.randint(0, x.shape[0], (n_new,), generator=gen).to(x.device)
-                xo, yo = self.buffer.sample(n_old)
-                xb = torch.cat([x[idx], xo], 0)
-                yb = torch.cat([y[idx], yo], 0)
+        # the normalisers do not move within one call: normalise all rows of all steps at once
+        mx, sx, my, sy = self.norm_x.mean, self.norm_x.std, self.norm_y.mean, self.norm_y.std
+        dx, dy = x.shape[1], y.shape[1]
+        if n_new == 0:                       # pure replay (the default): no mixing to do
+            xb, yb = self.buffer.sample(steps * n_old)
+        else:
+            idx = torch.randint(0, x.shape[0], (steps * n_new,), generator=gen).to(x.device)
+            xo, yo = self.buffer.sample(steps * n_old)
+            xb = torch.cat([x[idx].reshape(steps, n_new, dx), xo.reshape(steps, n_old, dx)], 1)
+            yb = torch.cat([y[idx].reshape(steps, n_new, dy), yo.reshape(steps, n_old, dy)], 1)
+        xb = ((xb - mx) / sx).reshape(steps, self.batch_size, dx)
+        yb = ((yb - my) / sy).reshape(steps, self.batch_size, dy)
+        tensors = self._save_snapshot(opt)
+        n_steps0 = int(self.n_steps)
+        params = self._params
+        losses, gnorm = [], None
+        with torch.no_grad():
+            for i in range(steps):
                 for g in opt.param_groups:
-                    g["lr"] = self.current_lr()
-                pred = self.net(self.norm_x.normalize(xb))
-                loss = ((pred - self.norm_y.normalize(yb)) ** 2).mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
+                    g["lr"] = self._lr_at(n_steps0 + i)
+                loss = self._loss_and_grads(xb[i], yb[i])
+                if self.max_grad_norm > 0:
+                    # global-norm clipping (what clip_grad_norm_ does, in 4 ops): g *= min(1, c / |g|);
+                    # a non-finite norm leaves non-finite gradients, caught by the check below
+                    grads = [p.grad for p in params]
+                    gnorm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+                    torch._foreach_mul_(grads, (self.max_grad_norm / (gnorm + 1e-6)).clamp(max=1.0))
                 opt.step()
-                self.n_steps += 1
-                losses.append(float(loss.detach()))
-        return {"loss": losses[-1], "loss_mean": sum(losses) / len(losses),
-                "lr": self.current_lr(), "steps": float(len(losses)), "buffer": float(len(self.buffer))}
+                losses.append(loss)
+        self.n_steps += steps
+        losses = torch.stack(losses)
+        # one finiteness check of everything the steps wrote (a norm is non-finite iff some
+        # element is, short of an overflow to inf, which is itself a failure)
+        if not bool(torch.isfinite(torch.stack(torch._foreach_norm(self._state_tensors(opt)))).all()):
+            with torch.no_grad():
+                now = self._state_tensors(opt)
+                if len(now) == len(tensors):
+                    torch._foreach_copy_(tensors, self._snap)
+                else:  # Adam had no state before this call: back to none
+                    torch._foreach_copy_(now[:len(params)], self._snap[:len(params)])
+                    opt.state.clear()
+            self.n_steps.fill_(n_steps0)
+            self.n_rollbacks += 1
+            out.update(rollbacks=1.0, steps=0.0)
+            return {"loss": float("nan"), "loss_mean": float("nan"), **out}
+        self._last["loss"] = float(losses[-1])
+        out.update(lr=self.current_lr(), grad_norm=float(gnorm) if gnorm is not None else float("nan"))
+        return {"loss": self._last["loss"], "loss_mean": float(losses.mean()), **out}
 
     def forget_samples(self) -> int:
         """Clear the replay buffer (after a change of the body; see ``learners.change``)."""
@@ -295,5 +485,6 @@ class MLPPredictor(Predictor):
 
     def extra_repr(self) -> str:
         return (f"{super().extra_repr()}, hidden={self.hidden}, activation={self.activation!r}, "
-                f"lr={self.lr}, steps_per_update={self.steps_per_update}, batch_size={self.batch_size}, "
+                f"lr={self.lr}, steps_per_update={self.steps_per_update}, replay_ratio={self.replay_ratio}, "
+                f"batch_size={self.batch_size}, max_grad_norm={self.max_grad_norm}, "
                 f"new_fraction={self.new_fraction}, warmup={self.warmup}")
