@@ -287,8 +287,8 @@ def test_non_finite_update_rolls_back_exactly(dtype, clip):
     assert stats["rollbacks"] == 1.0 and int(p.n_rollbacks) == 1 and stats["steps"] == 0.0
     after = p.state_dict()
     for k, v in before.items():
-        if k.startswith("buffer.") or k in ("n_seen", "n_rollbacks", "_extra_state"):
-            continue                                  # the new samples were stored, the count moved
+        if k.startswith(("buffer.", "gate.")) or k in ("n_seen", "n_rollbacks", "_extra_state"):
+            continue       # the new samples were stored (replay, outlier gate), the count moved
         assert torch.equal(after[k], v), k            # parameters, normalisers, n_steps
     opt_b, opt_a = before["_extra_state"]["optimizer"], after["_extra_state"]["optimizer"]
     assert opt_b["state"].keys() == opt_a["state"].keys()
