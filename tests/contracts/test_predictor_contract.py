@@ -167,17 +167,64 @@ def test_learns_smooth_2d_function(kind):
 
 
 # --------------------------------------------------------------------------- state
-@pytest.mark.parametrize("kind", LEARNED + ANALYTIC)
+@pytest.mark.parametrize("kind", LEARNED)
 def test_state_dict_round_trip_restores_predictions(kind):
     p, x = _any(kind, torch.float64, seed=0)
-    if kind in ANALYTIC:
-        q, _ = _analytic(kind, torch.float64)
-        fresh = q
-    else:
-        fresh = _learned(kind, 3, 2, torch.float64, seed=7)  # different init
+    fresh = _learned(kind, 3, 2, torch.float64, seed=7)  # different init
+    with torch.no_grad():
+        assert not torch.equal(fresh(x), p(x)), "the fresh predictor already predicts like the source"
     fresh.load_state_dict(p.state_dict())
     with torch.no_grad():
         assert torch.equal(fresh(x), p(x))
+
+
+def _changed_body(kind, dtype=torch.float64):
+    """An analytic predictor of ``kind`` whose body state differs from a fresh default one in
+    every persistent quantity a run changes: a payload (mass, first moment, inertia), gravity,
+    damping, and for ``g_v`` a camera with other intrinsics and another pose."""
+    p, arm = _analytic(kind, dtype)
+    arm.add_payload(0.4, com_offset=[0.05, 0.0, 0.02])
+    arm.set_gravity([0.5, 0.0, -7.0])
+    arm.damping.mul_(3.0)
+    if kind == "analytic_g_v":
+        cam = p.models["camera"]
+        cam.K.mul_(torch.tensor([1.3, 0.8, 1.0, 1.1], dtype=dtype))
+        cam.T_world_cam[:3, 3] += torch.tensor([0.05, -0.1, 0.2], dtype=dtype)
+    return p
+
+
+@pytest.mark.parametrize("kind", ANALYTIC)
+def test_analytic_state_dict_carries_body_and_camera(kind):
+    """An analytic predictor learns nothing, but its state is not empty: it is the body (and
+    camera) it was built from, as registered buffers (``models.arm.*``, ``models.camera.*``).
+    Those change during a run (``adapt`` attaches a payload; gravity, damping and the camera
+    are settable), and a checkpoint of an analytic model is only useful if loading it brings
+    them back. So the meaningful round trip is: a fresh predictor built from the *default*
+    body predicts differently from a source whose payload/gravity/damping/camera were changed,
+    and after ``load_state_dict`` predicts exactly like it (which also checks that the arm's
+    cached dynamics constants are rebuilt after an in-place load). A state with a wrong shape
+    or a missing key must raise instead of loading silently."""
+    src = _changed_body(kind)
+    fresh, arm = _analytic(kind, torch.float64)
+    q, xh = _analytic_inputs(arm, 16, 0, torch.float64)
+    x = q if kind == "analytic_g_v" else xh
+    with torch.no_grad():
+        fresh(x)                                   # fill the fresh arm's caches first
+        assert not torch.allclose(fresh(x), src(x)), "the changed body predicts like the default one"
+    state = src.state_dict()
+    prefixes = {k.split(".")[0] + "." + k.split(".")[1] for k in state if k.startswith("models.")}
+    assert prefixes == ({"models.arm", "models.camera"} if kind == "analytic_g_v" else {"models.arm"})
+    fresh.load_state_dict(state)
+    with torch.no_grad():
+        assert torch.equal(fresh(x), src(x))
+
+    bad = dict(state)
+    bad["models.arm.body_mass"] = torch.ones(arm.n_dof + 1, dtype=torch.float64)
+    with pytest.raises(RuntimeError, match=r"size mismatch for models\.arm\.body_mass"):
+        _analytic(kind)[0].load_state_dict(bad)
+    missing = {k: v for k, v in state.items() if k != "models.arm.gravity"}
+    with pytest.raises(RuntimeError, match=r"Missing key\(s\).*models\.arm\.gravity"):
+        _analytic(kind)[0].load_state_dict(missing)
 
 
 # --------------------------------------------------------------------------- memory
