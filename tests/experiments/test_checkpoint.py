@@ -1,11 +1,11 @@
-"""Atomic checkpoints and resume after SIGKILL (a real subprocess, killed mid-run)."""
+"""Atomic checkpoints and resume after SIGKILL (a real subprocess that kills itself after its
+N-th checkpoint, see _kill_after_checkpoint.py)."""
 import pickle
 import json
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -63,26 +63,27 @@ def _outputs(run_dir):
     return m, traj, ck
 
 
+# learn.duration=0.3 at sim.dt=0.002: 150 steps, a checkpoint every 10 (checkpoint_period=0.02)
+TOTAL_STEPS, CKPT_EVERY, KILL_AFTER = 150, 10, 3
+
+
 @pytest.mark.slow
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     env = {**os.environ, "PYTHONHASHSEED": "0"}
     ref = subprocess.run(_args(tmp_path, "ref"), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert ref.returncode == 0, ref.stderr[-2000:]
 
+    # the run kills itself (SIGKILL) right after writing its 3rd checkpoint: a known point, so
+    # the test can never pass because the run happened to finish before a poll saw a checkpoint
     run_dir = tmp_path / "learn" / "kill"
-    proc = subprocess.Popen(_args(tmp_path, "kill"), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while not (run_dir / "checkpoint.pt").exists():
-        assert proc.poll() is None, "the run ended before writing a checkpoint"
-        assert time.time() < deadline
-        time.sleep(0.02)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL
-    killed_at = load_checkpoint(run_dir / "checkpoint.pt")["step"]
-    assert not (run_dir / "metrics.json").exists(), "killed too late: the run had finished"
-    assert 0 < killed_at < 150
+    args = _args(tmp_path, "kill")
+    killed = subprocess.run([sys.executable, str(Path(__file__).with_name("_kill_after_checkpoint.py")),
+                             str(KILL_AFTER), *args[1:]], cwd=ROOT, env=env, capture_output=True,
+                            text=True, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    assert not (run_dir / "metrics.json").exists(), "the run finished instead of being killed"
+    assert not (run_dir / "trajectory.npz").exists()
+    assert load_checkpoint(run_dir / "checkpoint.pt")["step"] == KILL_AFTER * CKPT_EVERY
 
     res = subprocess.run(_args(tmp_path, "kill"), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
@@ -97,7 +98,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
         for k, v in ck_ref[which].items():
             if torch.is_tensor(v):
                 assert torch.equal(v, ck_res[which][k]), f"{which}.{k}"
-    assert ck_res["step"] == ck_ref["step"] == 150
+    assert ck_res["step"] == ck_ref["step"] == TOTAL_STEPS
 
 
 def test_resume_with_a_different_config_is_refused(tmp_path):
