@@ -106,6 +106,13 @@ def test_reach_analytic(tmp_path, goal):
     assert m["n_goals"] == (3 if "goal.q=[0.1,-0.1]" in goal else 2)
     assert tr["goal"].shape == ((3, 2) if m["goal_kind"] == "joint" else (2, 2))
     assert (d / "fig6_reach.png").is_file()
+    if m["goal_kind"] == "joint":
+        # the default arm holds every goal in its range with its URDF efforts (at most ~28 %)
+        assert m["joint_infeasible"] == 0 and m["joint_infeasible_goals"] == []
+        assert m["joint_success_feasible"] == m["success_fraction"] and m["torque_limit"] == [20.0, 8.0]
+        assert len(m["joint_hold_torque_ratio"]) == 3 and 0 < max(m["joint_hold_torque_ratio"]) < 0.35
+    else:   # image goals are not classified (reach.py says why)
+        assert not {k for k in m if k.startswith("joint_")} and "torque_limit" not in m
 
 
 def test_reach_with_learned_models_learning_online(tmp_path, learned):

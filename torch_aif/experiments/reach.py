@@ -7,6 +7,13 @@ shrunk by ``goal.margin``; random image goals are the true pixel images of such 
 (resampled until visible), so every goal is reachable. Success: after ``duration`` s the joint
 error ``|q - q*|`` (Euclidean, rad) is below ``goal.tolerance`` (default 0.01 rad), or for image
 goals the pixel error ``|v - v*|`` (true projection) is below it (default 2 px).
+
+Infeasible joint goals: a joint goal ``q*`` whose static holding torque ``G(q*)`` (gravity, the
+inverse dynamics at ``qd = qdd = 0``) exceeds the torque limit the run applies on some joint
+(:func:`effective_torque_limit`: the agent's ``torque_limit`` and the simulator's effort clamp,
+whichever is lower) cannot be held by any controller; such goals are counted as
+``joint_infeasible`` (indices in ``joint_infeasible_goals``) and ``joint_success_feasible`` is the
+success fraction among the others. ``success_fraction`` / ``n_success`` still count every goal.
 """
 from __future__ import annotations
 
@@ -73,6 +80,49 @@ def random_image_goals(arm, camera, n_goals: int, margin: float, gen: torch.Gene
     if v.shape[0] < n_goals:
         raise ConfigError(f"goal.n_random: only {v.shape[0]} of {n_goals} random joint goals are visible to the camera")
     return v, q
+
+
+#: Fraction of a joint's torque limit that may go to holding the goal posture against gravity
+#: before the goal counts as infeasible: 1.0 = exactly the physical criterion
+#: ``|G_i(q*)| > limit_i`` (no controller can hold the arm there). Kept at 1 so that a goal is
+#: only reported infeasible when it is provably so, never for being merely hard.
+HOLD_LIMIT_FRACTION = 1.0
+
+
+def effective_torque_limit(arm, agent_limit=None, sim_limit=None):
+    """The torque limit (n,) float64 a run applies: elementwise min of the agent's
+    ``torque_limit`` (None = none) and the simulator's clamp (``sim_limit``; None = the URDF
+    ``effort_limit``, as :class:`~torch_aif.sim.Simulator` defaults to); inf = unlimited."""
+    n = arm.n_dof
+    lim = (arm.effort_limit if sim_limit is None else torch.as_tensor(sim_limit)).detach().cpu().double()
+    lim = lim.expand(n).clone()
+    if agent_limit is not None:
+        a = torch.as_tensor(agent_limit, dtype=torch.float64).detach().cpu().expand(n)
+        lim = torch.minimum(lim, a)
+    return lim
+
+
+def joint_goal_feasibility(arm, q_star, limit, fraction: float = HOLD_LIMIT_FRACTION) -> dict:
+    """Can each joint goal be held at rest within the torque limit?
+
+    Args:
+        arm: the run's :class:`~torch_aif.robot.Arm` (with any payload attached).
+        q_star: (B, n) joint goals.
+        limit: (n,) torque limit [N m] (inf = unlimited), e.g. :func:`effective_torque_limit`.
+        fraction: a goal is infeasible when ``|G_i(q*)| > fraction * limit_i`` for some joint
+            ``i`` (default :data:`HOLD_LIMIT_FRACTION`).
+
+    Returns a dict: ``hold_torque`` (B, n) ``G(q*)`` in float64, ``ratio`` (B,) the largest
+    ``|G_i(q*)| / limit_i`` over the joints (0 for unlimited joints), ``infeasible`` (B,) bool.
+    """
+    q = torch.as_tensor(q_star)
+    with torch.no_grad():
+        G = arm.gravity_torques(q.to(arm.q_lower)).detach().cpu().double()
+    lim = torch.as_tensor(limit, dtype=torch.float64).cpu().expand(G.shape[-1])
+    safe = torch.where(torch.isfinite(lim) & (lim > 0), lim, torch.ones_like(lim))
+    ratio = torch.where(torch.isfinite(lim), G.abs() / safe, torch.zeros_like(G))
+    infeasible = (G.abs() > fraction * lim).any(-1)
+    return {"hold_torque": G, "ratio": ratio.max(-1).values, "infeasible": infeasible}
 
 
 def make_goals(cfg, arm, camera):
@@ -228,6 +278,21 @@ def run_reach(cfg, run_dir=None) -> dict:
         metrics["random_success_fraction"] = float(success[n_given:].double().mean())
     if n_given:
         metrics["given_goal_error"] = float(final_err[0])
+    if kind == "joint":
+        # infeasible goals: the torque the run applies cannot hold the arm at q* against gravity.
+        # Image goals are not classified: a pixel goal can be reached by other postures than
+        # the q* it was sampled from (and on a redundant arm by infinitely many), so G(q*) of one
+        # of them says nothing about whether the goal itself can be held.
+        limit = effective_torque_limit(arm, agent.run_config.torque_limit, sim.torque_limit)
+        feas = joint_goal_feasibility(arm, q_star, limit)
+        bad = feas["infeasible"]
+        n_feasible = int((~bad).sum())
+        metrics["joint_infeasible"] = int(bad.sum())
+        metrics["joint_infeasible_goals"] = [int(i) for i in torch.nonzero(bad).flatten()]
+        metrics["joint_success_feasible"] = (float(success[~bad].double().mean()) if n_feasible
+                                             else float("nan"))
+        metrics["joint_hold_torque_ratio"] = feas["ratio"].tolist()
+        metrics["torque_limit"] = [float(x) if math.isfinite(x) else None for x in limit.tolist()]
     if learn_metrics is not None:
         metrics["learn_nmse_h"] = learn_metrics["nmse_h"]
         metrics["learn_nmse_g_v"] = learn_metrics["nmse_g_v"]
