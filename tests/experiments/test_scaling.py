@@ -59,22 +59,20 @@ def _camera(arm):
     return look_at_camera(arm)
 
 
+def _zoo(name):
+    # only a missing example-robot-data skips (ZooError); a URDF that no longer loads fails
+    try:
+        return robot.load_zoo_arm(name, dtype=DT)
+    except robot.ZooError as e:
+        pytest.skip(f"{name} not available: {e}")
+
+
 def _panda():
-    if hasattr(robot, "load_zoo_arm"):
-        try:
-            return robot.load_zoo_arm("panda", dtype=DT)
-        except Exception as e:  # package not installed
-            pytest.skip(f"panda not available: {e}")
-    pytest.skip("torch_aif.robot.load_zoo_arm not available")
+    return _zoo("panda")
 
 
 def _ur5():
-    if hasattr(robot, "load_zoo_arm"):
-        try:
-            return robot.load_zoo_arm("ur5", dtype=DT)
-        except Exception as e:
-            pytest.skip(f"ur5 not available: {e}")
-    pytest.skip("torch_aif.robot.load_zoo_arm not available")
+    return _zoo("ur5")
 
 
 BODIES = {
@@ -158,17 +156,16 @@ def test_deterministic_and_json(default_world):
     d = dataclasses.replace(c, effort=[float("inf")] * 3)
     assert BodyScales.from_dict(json.loads(d.to_json())) == d
     assert scaled_agent_config(AgentConfig(), d).torque_limit is None
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"needs the body's scales"):
         scaled_agent_config(AgentConfig(), None)
 
 
 def _panda_or_copy(tmp_path):
     """The Panda (fingers locked) through the zoo, or a copy of its URDF with fixed fingers."""
-    if hasattr(robot, "load_zoo_arm"):
-        try:
-            return robot.load_zoo_arm("panda", dtype=DT)
-        except Exception:
-            pass
+    try:
+        return robot.load_zoo_arm("panda", dtype=DT)
+    except robot.ZooError:   # not installed through the package's file list: look for the file
+        pass
     import glob
     import site
     paths = []

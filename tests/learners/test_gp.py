@@ -268,7 +268,7 @@ def test_bad_shapes_raise():
         p(torch.zeros(3))
     with pytest.raises(ValueError, match="y must have shape"):
         p.update(torch.zeros(4, 2), torch.zeros(4, 3))
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="unexpected keyword argument 'unknown_option'"):
         GPPredictor(2, 2, unknown_option=1)
 
 

@@ -127,7 +127,7 @@ def test_bad_arguments():
         buf.add(torch.zeros(4, 3), torch.zeros(4, 3))
     with pytest.raises(ValueError, match="leading"):
         buf.add(torch.zeros(4, 3), torch.zeros(5, 2))
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="x and y must be torch.Tensors"):
         buf.add([0.0, 1.0, 2.0], torch.zeros(2))
 
 

@@ -41,10 +41,8 @@ def _load(name):
         path = _robot_data(rel)
         if path is None:
             pytest.skip(f"example-robot-data {rel} not installed")
-        try:
-            return Arm.from_urdf(str(path), ee_link="panda_hand" if name == "panda" else None)
-        except Exception as e:  # e.g. an Arm without finger locking
-            pytest.skip(f"{name} does not load: {e}")
+        # installed but not loading is a failure, not a skip (the Panda's fingers lock by default)
+        return Arm.from_urdf(str(path), ee_link="panda_hand" if name == "panda" else None)
 
 
 def _explore(arm, opts, seconds, batch=2, dt=2e-3, seed=0):
@@ -168,7 +166,7 @@ def test_arm3dof_coverage_scaled_beats_unscaled():
     (the elbow's values repeated) they cover half as much and sit near a stop 18-28 % of the time
     (measured, seeds 0-2: pair-grid 0.24-0.25 vs 0.50-0.52 scaled, near a limit 0.7-2.2 % scaled)."""
     arm = _load("arm3dof")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"broadcast to \(\*batch_shape, n\) = \(3,\), got shape \(2,\)"):
         MatsuokaOscillator(3, **DEFAULT_ARM_EXPLORATION)
     padded = {k: (v + v[-1:] if isinstance(v, list) else v) for k, v in DEFAULT_ARM_EXPLORATION.items()}
     q_s = _explore(arm, scaled_exploration(arm), 10.0)
