@@ -5,7 +5,17 @@ cores, so the compiled agents are built once per module (inductor: float64 with 
 at batch (3,), float32 at batch (); dynamo: float32 with guard skipping) and the comparisons run
 over a sequence of steps in the control loop. Bad-input tests fail in the eager validation
 before anything is compiled.
+
+The module-scoped runs are shared, so no test may change them for the next one: each run's
+results (rows of the control loop and a snapshot of the agents' end state) are recorded when the
+fixture is built, and a test that steps the shared agents on (new config values, goals) does so
+under ``_scratch``: the agents get their own copy of the config (``dataclasses.replace``), and
+their config, goals and belief state are put back afterwards. The compiled graphs stay with the
+agents (a restored config has the values of the original, so it finds its graph again).
 """
+import dataclasses
+from contextlib import contextmanager
+
 import pytest
 import torch
 from torch import nn
@@ -58,7 +68,34 @@ def _run_pair(dtype, batch, cfg, **fast_options):
     for obs in _observations(batch, dtype, N_STEPS):
         a_e, a_f = eager.step(obs), fast.step(obs)
         rows.append((a_e, a_f, eager.state, fast.state, eager.free_energy, fast.free_energy))
-    return eager, fast, rows
+    # the end state as the run left it (read by the tests instead of the live, shared agents)
+    end = {"offset_e": eager.goals[0].offset.clone(), "offset_f": fast.goals[0].offset.clone(),
+           "offset_f_is_e": fast.goals[0].offset is eager.goals[0].offset,
+           "mu_f": fast.state.mu.clone(), "diverged_f": fast.diverged.clone(),
+           "action_f": fast.action.clone()}
+    return eager, fast, rows, end
+
+
+_SCRATCH_FIELDS = ("config", "goals", "state", "_limit", "_steps")
+
+
+@contextmanager
+def _scratch(*agents, **config_changes):
+    """Let a test step module-scoped agents on without changing them for the next test: the
+    agents share one *copy* of their config (with ``config_changes``), and their config, goals,
+    belief state, torque limit and step count are restored on exit. ``set_goal`` makes new goal
+    objects, so the saved goals are never written to while the test runs."""
+    saved = [{k: getattr(ag, k) for k in _SCRATCH_FIELDS} for ag in agents]
+    cfg = dataclasses.replace(agents[0].config, **config_changes)
+    assert cfg is not agents[0].config
+    for ag in agents:
+        ag.config = cfg
+    try:
+        yield cfg
+    finally:
+        for ag, fields in zip(agents, saved):
+            for k, v in fields.items():
+                setattr(ag, k, v)
 
 
 def _one_thread(fn, *args, **kwargs):
@@ -105,29 +142,29 @@ def _assert_rows_close(rows, rtol, atol):
 
 
 def test_fast_equals_eager_float64(run64):
-    eager, fast, rows = run64
+    eager, fast, rows, end = run64
     _assert_rows_close(rows, rtol=1e-10, atol=1e-10)
     # the run really exercised the action path (not a trivially zero action), stayed finite
     assert rows[-1][0].abs().max() > 1e-3
-    assert torch.isfinite(fast.state.mu).all() and not fast.diverged.any()
+    assert torch.isfinite(end["mu_f"]).all() and not end["diverged_f"].any()
     # the joint goal's integral offset (an input of the compiled step, moved after each step)
     # ran too: joint 1 starts 0.1 rad from its goal, inside the band
-    off_e, off_f = eager.goals[0].offset, fast.goals[0].offset
-    assert off_f is not off_e and bool((off_e[..., 0] != 0).all())
+    off_e, off_f = end["offset_e"], end["offset_f"]
+    assert not end["offset_f_is_e"] and bool((off_e[..., 0] != 0).all())
     torch.testing.assert_close(off_f, off_e, rtol=1e-10, atol=1e-12)
 
 
 def test_fast_equals_eager_float32(run32):
-    eager, fast, rows = run32
+    eager, fast, rows, end = run32
     # float32: the compiled graph fuses and reorders sums, so agreement is to float32 rounding
     # amplified by the stiff mu2 update (k2 dt = 20) over the run
     _assert_rows_close(rows, rtol=1e-4, atol=1e-4)
-    assert fast.action.dtype == torch.float32 and fast.action.shape == (2,)
+    assert end["action_f"].dtype == torch.float32 and end["action_f"].shape == (2,)
     assert rows[-1][0].abs().max() > 1e-3
 
 
 def test_dynamo_backend_equals_eager_float32(run32_dynamo):
-    eager, fast, rows = run32_dynamo
+    eager, fast, rows, _ = run32_dynamo
     assert fast.backend == "dynamo" and fast.skip_guards
     _assert_rows_close(rows, rtol=1e-4, atol=1e-4)
 
@@ -136,30 +173,36 @@ def test_dynamo_backend_equals_eager_float32(run32_dynamo):
 def test_config_and_goal_changes_reach_the_graph(which, request):
     # a changed config value or goal gain must reach the compiled step: the inductor backend's
     # key (and, with guards skipped, the dynamo backend's key) changes, so it traces anew
-    eager, fast, _ = request.getfixturevalue(which)
+    eager, fast, _, _ = request.getfixturevalue(which)
     obs = _observations((), torch.float32, 2, seed=7)
-    eager.config.gn_gain = fast.config.gn_gain = 3e3     # (the two agents share one config)
-    for ag in (eager, fast):
-        ag.set_goal(q_star=torch.tensor([0.2, 0.0]))
-        ag.goals[0].kp = 9.0
-    for o in obs:
-        torch.testing.assert_close(fast.step(o), eager.step(o), rtol=1e-4, atol=1e-4)
+    shared_cfg = fast.config
+    with _scratch(eager, fast, gn_gain=3e3) as cfg:      # (the two agents share one config copy)
+        assert cfg.gn_gain == 3e3 and shared_cfg.gn_gain != 3e3
+        for ag in (eager, fast):
+            ag.set_goal(q_star=torch.tensor([0.2, 0.0]))
+            ag.goals[0].kp = 9.0
+        for o in obs:
+            torch.testing.assert_close(fast.step(o), eager.step(o), rtol=1e-4, atol=1e-4)
+    assert fast.config is shared_cfg and eager.config is shared_cfg and shared_cfg.gn_gain != 3e3
 
 
 def test_goal_change_and_compile_agent_share_state(run64):
-    eager, fast, _ = run64
+    eager, fast, _, _ = run64
     # a new target value (same form and gains) reuses the compiled graph and matches eager
-    for ag in (eager, fast):
-        ag.set_goal(q_star=torch.tensor([-0.3, 0.4], dtype=torch.float64))
-    obs = _observations((3,), torch.float64, 3, seed=5)
-    for o in obs:
-        torch.testing.assert_close(fast.step(o), eager.step(o), rtol=1e-10, atol=1e-10)
-    twin = compile_agent(eager)
-    assert twin.g_v is eager.g_v and twin.h is eager.h and twin.state is eager.state
+    n_graphs = len(fast._graphs)
+    with _scratch(eager, fast):
+        for ag in (eager, fast):
+            ag.set_goal(q_star=torch.tensor([-0.3, 0.4], dtype=torch.float64))
+        obs = _observations((3,), torch.float64, 3, seed=5)
+        for o in obs:
+            torch.testing.assert_close(fast.step(o), eager.step(o), rtol=1e-10, atol=1e-10)
+        assert len(fast._graphs) == n_graphs
+        twin = compile_agent(eager)
+        assert twin.g_v is eager.g_v and twin.h is eager.h and twin.state is eager.state
 
 
 def test_bad_input_raises_before_compiling(run64):
-    _, fast, _ = run64
+    _, fast, _, _ = run64
     good = _observations((3,), torch.float64, 1)[0]
     with pytest.raises(ValueError, match="observation.q"):
         fast.step({**good, "q": torch.zeros(4, 2, dtype=torch.float64)})
