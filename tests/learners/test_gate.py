@@ -139,3 +139,24 @@ def test_gate_options_from_the_config():
     bad = compose("learn", ["predictor=mlp", "+h.gate.sigma=-1"])
     with pytest.raises(ConfigError, match=r"h\.gate: .*sigma"):
         build_predictor(bad.h, "h", arm, None, torch.float64)
+
+
+def test_residual_test_catches_an_in_range_stuck_target_of_a_trained_model():
+    """y stuck at an in-range value passes the scale test but not the prediction-error test."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3000, 2, generator=g) * 4 - 2
+    y = torch.sin(x[:, :1]) * torch.cos(x[:, 1:])
+    for residual in (True, False):
+        torch.manual_seed(0)
+        p = make_predictor("gp", 2, 1)
+        p.set_gate(residual=residual)
+        for s in range(0, 2500, 100):
+            p.update(x[s:s + 100], y[s:s + 100])
+        probe_x = x[2500:2600]
+        probe_y = torch.full((100, 1), 0.9)                # inside the range [-1, 1] of y
+        far = (p(probe_x) - probe_y).abs()[:, 0] > 0.5     # rows where 0.9 is clearly wrong
+        st = p.update(probe_x, probe_y)
+        if residual:
+            assert st["gated"] >= int(far.sum()) > 20
+        else:
+            assert st["gated"] == 0

@@ -338,7 +338,7 @@ class PredictorConfig:
                                   f"gate, got {sorted(self.options) + sorted(self.gate)}")
             return
         from torch_aif.learners.gate import OutlierGate
-        check_kwargs(prefix + "gate.", OutlierGate.__init__, self.gate, skip=("num_features",))
+        check_kwargs(prefix + "gate.", OutlierGate.__init__, self.gate, skip=("num_features", "num_outputs"))
         cls = predictor_class(self.kind)
         if cls is not None:
             check_kwargs(prefix + "options.", cls.__init__, self.options,

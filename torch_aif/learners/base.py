@@ -104,7 +104,8 @@ class Predictor(nn.Module, abc.ABC):
         self.out_features = int(out_features)
         self.register_buffer("n_seen", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_rejected", torch.zeros((), dtype=torch.long))
-        self.gate = OutlierGate(self.in_features + self.out_features, enabled=self.learns)
+        self.gate = OutlierGate(self.in_features + self.out_features, enabled=self.learns,
+                                num_outputs=self.out_features)
 
     #: False for predictors whose ``update`` learns nothing (the analytic ground truth): their
     #: gate is disabled and keeps no statistics
@@ -113,7 +114,9 @@ class Predictor(nn.Module, abc.ABC):
     def set_gate(self, **options) -> OutlierGate:
         """Replace the outlier gate by a fresh one with these :class:`OutlierGate` options
         (``sigma``, ``hard``, ``open_rate``, ``horizon``, ``capacity``, ``min_rows``, ``enabled``,
-        ``refresh``); call it before the first ``update``. Returns the new gate."""
+        ``refresh``, ``residual``, ``residual_after``); call it before the first ``update``.
+        Returns the new gate."""
+        options.setdefault("num_outputs", self.out_features)
         gate = OutlierGate(self.in_features + self.out_features, **options)
         ref = self.n_seen
         self.gate = gate.to(device=ref.device)
@@ -166,7 +169,11 @@ class Predictor(nn.Module, abc.ABC):
             self.n_rejected += rejected
         gated = 0
         if x2.shape[0] > 0 and self.gate.enabled:
-            keep = self.gate(torch.cat([x2, y2.to(x2.dtype)], -1))
+            res = None
+            if self.gate.wants_residuals:
+                with torch.no_grad():
+                    res = y2 - self._forward(x2).to(y2.dtype)   # the current model's errors
+            keep = self.gate(torch.cat([x2, y2.to(x2.dtype)], -1), res)
             gated = int((~keep).sum())
             if gated:
                 x2, y2 = x2[keep], y2[keep]

@@ -21,6 +21,14 @@ the median ``m_i``, the robust scale ``s_i = 1.4826 MAD_i`` and the range ``r_i 
 * Until ``min_rows`` rows are accepted, the statistics are those of the reservoir together with
   the batch itself (robust to a minority of outliers in the batch); with fewer rows than that in
   all, everything finite is accepted.
+* **Prediction error** (``residual``, on by default): once ``residual_after`` rows are accepted,
+  the learner passes the residuals ``r = y - f(x) (N, d_out)`` of its current model too, and a
+  row also fails if ``|r_j - m_r,j| > residual_sigma s_r,j`` for some output (default 30: a
+  model's errors are heavy-tailed, its worst regions give ~10-20 robust sigmas, and those are the
+  samples it most needs; a stuck target is ~1/sqrt(nMSE) = 50 robust sigmas of a good model), with the median and robust
+  scale of the residuals of the last ``capacity // 2`` accepted rows (a ring: the model improves,
+  so old residuals would make the test lax). This catches what the scale test cannot: a target
+  stuck at an in-range value, which a trained model predicts badly.
 
 A CHANGE OF THE BODY IS NOT AN OUTLIER
 --------------------------------------
@@ -59,14 +67,20 @@ class OutlierGate(nn.Module):
         enabled: ``False`` accepts every row (and keeps no statistics).
         refresh: recompute the reference statistics after this many newly accepted rows
             (default 16; always while fewer than ``min_rows`` are accepted).
+        residual: test the model's prediction errors too (default True; needs ``num_outputs``).
+        residual_after: accepted rows before the residual test starts (default 1000).
+        residual_sigma: robust z-score of a residual above which a row fails (default 30).
+        num_outputs: ``d_out`` (the size of the residual rows); 0 disables the residual test.
     """
 
     def __init__(self, num_features: int, *, sigma: float = 12.0, hard: float = 1e3,
                  open_rate: float = 0.2, horizon: int = 200, capacity: int = 512,
-                 min_rows: int = 32, enabled: bool = True, refresh: int = 16):
+                 min_rows: int = 32, enabled: bool = True, refresh: int = 16,
+                 residual: bool = True, residual_after: int = 1000, residual_sigma: float = 30.0,
+                 num_outputs: int = 0):
         super().__init__()
         name = "OutlierGate"
-        for key, val in (("sigma", sigma), ("hard", hard)):
+        for key, val in (("sigma", sigma), ("hard", hard), ("residual_sigma", residual_sigma)):
             if isinstance(val, bool) or not isinstance(val, (int, float)) or not val > 0 \
                     or not math.isfinite(val):
                 raise ValueError(f"{name}: {key} must be a finite number > 0, got {val!r}")
@@ -77,12 +91,22 @@ class OutlierGate(nn.Module):
                              ("min_rows", min_rows, 2), ("refresh", refresh, 1)):
             if isinstance(val, bool) or not isinstance(val, int) or val < lo:
                 raise ValueError(f"{name}: {key} must be an int >= {lo}, got {val!r}")
-        if not isinstance(enabled, bool):
-            raise ValueError(f"{name}: enabled must be true or false, got {enabled!r}")
+        for key, val in (("enabled", enabled), ("residual", residual)):
+            if not isinstance(val, bool):
+                raise ValueError(f"{name}: {key} must be true or false, got {val!r}")
+        if isinstance(residual_after, bool) or not isinstance(residual_after, int) or residual_after < 0:
+            raise ValueError(f"{name}: residual_after must be an int >= 0, got {residual_after!r}")
         self.d = int(num_features)
         self.sigma, self.hard, self.open_rate = float(sigma), float(hard), float(open_rate)
         self.horizon, self.capacity, self.min_rows = horizon, capacity, min_rows
         self.enabled, self.refresh = enabled, refresh
+        self.d_out = int(num_outputs)
+        self.residual = bool(residual) and self.d_out > 0 and enabled
+        self.residual_after = residual_after
+        self.residual_sigma = float(residual_sigma)
+        ring = capacity // 2 if self.residual else 0
+        self.register_buffer("resid", torch.zeros(ring, self.d_out))
+        self.register_buffer("n_resid", torch.zeros((), dtype=torch.long))
         # a disabled gate keeps no rows (analytic models carry it in their state_dict)
         self.register_buffer("reservoir", torch.zeros(capacity if enabled else 0, self.d))
         self.register_buffer("n_accepted", torch.zeros((), dtype=torch.long))
@@ -97,7 +121,13 @@ class OutlierGate(nn.Module):
     def options(self) -> dict:
         return dict(sigma=self.sigma, hard=self.hard, open_rate=self.open_rate, horizon=self.horizon,
                     capacity=self.capacity, min_rows=self.min_rows, enabled=self.enabled,
-                    refresh=self.refresh)
+                    refresh=self.refresh, residual=self.residual, residual_after=self.residual_after,
+                    residual_sigma=self.residual_sigma)
+
+    @property
+    def wants_residuals(self) -> bool:
+        """True when the next call should get the model's residuals (``forward(v, r)``)."""
+        return self.residual and int(self.n_accepted) >= self.residual_after
 
     # ------------------------------------------------------------------ statistics
     @staticmethod
@@ -137,17 +167,41 @@ class OutlierGate(nn.Module):
         self.n_accepted += v.shape[0]
 
     # ------------------------------------------------------------------ the gate
-    @torch.no_grad()
-    def forward(self, v: torch.Tensor) -> torch.Tensor:
-        """Test finite rows ``v (N, d)``; return the boolean mask ``(N,)`` of accepted rows.
+    def _residual_fail(self, r: torch.Tensor) -> torch.Tensor:
+        """Rows ``r (N, d_out)`` whose residual is implausible against the recent residuals."""
+        m = min(int(self.n_resid), self.resid.shape[0])
+        if m < self.min_rows:
+            return torch.zeros(r.shape[0], dtype=torch.bool, device=r.device)
+        med, s, rng = self._robust(self.resid[:m])
+        dev = (r.to(med.dtype) - med).abs()
+        return ((dev > self.residual_sigma * s) & (rng > 0)).any(-1)
 
-        Accepted rows enter the reservoir; rejected ones are counted in ``n_gated``.
+    def _push_residuals(self, r: torch.Tensor) -> None:
+        cap = self.resid.shape[0]
+        r = r.to(self.resid.dtype)[-cap:]
+        k = int(self.n_resid)
+        idx = (torch.arange(r.shape[0]) + k) % cap
+        self.resid[idx] = r
+        self.n_resid += r.shape[0]
+
+    @torch.no_grad()
+    def forward(self, v: torch.Tensor, r: torch.Tensor | None = None) -> torch.Tensor:
+        """Test finite rows ``v (N, d)`` (and their residuals ``r (N, d_out)`` when
+        :attr:`wants_residuals`); return the boolean mask ``(N,)`` of accepted rows.
+
+        Accepted rows enter the reservoir (their residuals the ring); rejected ones are counted
+        in ``n_gated``.
         """
         if v.dim() != 2 or v.shape[-1] != self.d:
             raise ValueError(f"OutlierGate: rows must have shape (N, {self.d}), got {tuple(v.shape)}")
         n = v.shape[0]
         if not self.enabled or n == 0:
             return torch.ones(n, dtype=torch.bool, device=v.device)
+        res = r if (r is not None and self.residual) else None
+        if res is not None and (res.shape != (n, self.d_out)):
+            raise ValueError(f"OutlierGate: residuals must have shape ({n}, {self.d_out}), got {tuple(res.shape)}")
+        if res is not None and not bool(torch.isfinite(res).all()):
+            res = torch.where(torch.isfinite(res), res, torch.full_like(res, float("inf")))
         ref = self._reference(v)
         if ref is None:
             accept = torch.ones(n, dtype=torch.bool, device=v.device)
@@ -157,6 +211,8 @@ class OutlierGate(nn.Module):
             tested = r > 0
             fail = ((dev > self.sigma * s) & tested).any(-1)
             gross = ((dev > self.hard * r) & tested).any(-1)
+            if res is not None:
+                fail = fail | self._residual_fail(res)
             plain = fail & ~gross
             a = 1.0 - (1.0 - 1.0 / self.horizon) ** n
             self.rate.mul_(1.0 - a).add_(a * float(plain.sum()) / n)
@@ -166,6 +222,9 @@ class OutlierGate(nn.Module):
                 self.n_open += int((plain & accept).sum())
         self.n_gated += int((~accept).sum())
         self._offer(v[accept])
+        if res is not None and bool(accept.any()):
+            ok = accept & torch.isfinite(res).all(-1)
+            self._push_residuals(res[ok])
         return accept
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
