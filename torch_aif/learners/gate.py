@@ -34,7 +34,8 @@ A CHANGE OF THE BODY IS NOT AN OUTLIER
 --------------------------------------
 Outliers are rare; a real change (a payload, a region of the joint space not visited before)
 makes many consecutive rows fail. The gate keeps the failure rate of the rows it saw as an
-exponential average over ``horizon`` rows (gross rows excluded); while that rate is above
+exponential average over ``horizon`` rows (gross rows excluded); while that rate (of the rows
+before the current call) is above
 ``open_rate`` (default 0.2, twenty times the 1 % outlier rate of the fault-injection tests) the
 gate is **open**: failing rows are accepted (and enter the reservoir, so the scale grows to the
 new data and the gate closes again), and only gross rows are rejected.
@@ -214,9 +215,11 @@ class OutlierGate(nn.Module):
             if res is not None:
                 fail = fail | self._residual_fail(res)
             plain = fail & ~gross
+            # open on the evidence of the rows before this batch: one burst of outliers in a
+            # single call is rejected, a change that persists opens the gate on the next call
+            is_open = float(self.rate) > self.open_rate
             a = 1.0 - (1.0 - 1.0 / self.horizon) ** n
             self.rate.mul_(1.0 - a).add_(a * float(plain.sum()) / n)
-            is_open = float(self.rate) > self.open_rate
             accept = ~fail | (plain & is_open)
             if is_open:
                 self.n_open += int((plain & accept).sum())
