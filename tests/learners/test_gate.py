@@ -160,3 +160,12 @@ def test_residual_test_catches_an_in_range_stuck_target_of_a_trained_model():
             assert st["gated"] >= int(far.sum()) > 20
         else:
             assert st["gated"] == 0
+
+
+def test_checkpoints_from_before_the_residual_test_load():
+    p = make_predictor("mlp", 2, 1)
+    p.update(torch.randn(100, 2), torch.randn(100, 1))
+    state = {k: v for k, v in p.state_dict().items() if k not in ("gate.resid", "gate.n_resid")}
+    q = make_predictor("mlp", 2, 1)
+    q.load_state_dict(state)
+    assert int(q.gate.n_accepted) == 100 and int(q.gate.n_resid) == 0

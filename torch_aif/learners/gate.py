@@ -235,6 +235,10 @@ class OutlierGate(nn.Module):
         # learners saved before the gate existed: start the gate from scratch
         if not any(k.startswith(prefix) for k in state_dict):
             return
+        # saved before the residual test existed: its ring starts empty
+        for name in ("resid", "n_resid"):
+            if prefix + name not in state_dict:
+                state_dict[prefix + name] = getattr(self, name).clone()
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
                                       unexpected_keys, error_msgs)
 
