@@ -101,6 +101,35 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert ck_res["step"] == ck_ref["step"] == TOTAL_STEPS
 
 
+def _tb_scalars(run_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    ea = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
+    ea.Reload()
+    return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}
+
+
+def test_sigkill_then_resume_gives_the_same_tensorboard_scalars(tmp_path):
+    """Issue 14: the resumed run's event files read back as the uninterrupted run's (every tag,
+    step and value; the killed run's events past its last checkpoint purged)."""
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    tb = ("tensorboard=true",)
+    ref = subprocess.run(_args(tmp_path, "ref", tb), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    args = _args(tmp_path, "kill", tb)
+    killed = subprocess.run([sys.executable, str(Path(__file__).with_name("_kill_after_checkpoint.py")),
+                             str(KILL_AFTER), *args[1:]], cwd=ROOT, env=env, capture_output=True,
+                            text=True, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    a, b = _tb_scalars(tmp_path / "learn" / "ref"), _tb_scalars(tmp_path / "learn" / "kill")
+    assert sorted(a) == sorted(b) and "heldout/nmse_h" in a
+    for tag in a:
+        assert [s for s, _ in b[tag]] == [s for s, _ in a[tag]], tag
+        if not (tag.startswith("time/") or tag.endswith("_ms")):   # wall-clock timings differ
+            assert b[tag] == a[tag], tag
+
+
 def test_resume_with_a_different_config_is_refused(tmp_path):
     from torch_aif.experiments.config import ConfigError, compose
     from torch_aif.experiments.runs import Run

@@ -235,11 +235,16 @@ class Run:
 
     # -------------------------------------------------------------- tensorboard
     def open_writer(self, start_step: int = 0) -> None:
-        """Open the tensorboard writer; events past ``start_step`` (from a killed run) are purged."""
+        """Open the tensorboard writer. Resuming from the checkpoint of step ``start_step``: the
+        events of steps after it (written by the killed run past its last checkpoint) are purged;
+        those of ``start_step`` itself are kept, since every experiment logs a step's scalars
+        before it checkpoints that step (purging from ``start_step`` lost them: a resumed run had
+        one held-out point and one loss point fewer than an uninterrupted one)."""
         if not self.cfg.tensorboard:
             return
         from torch.utils.tensorboard import SummaryWriter
-        self.writer = SummaryWriter(log_dir=str(self.dir / "tb"), purge_step=start_step if start_step > 0 else None)
+        self.writer = SummaryWriter(log_dir=str(self.dir / "tb"),
+                                    purge_step=start_step + 1 if start_step > 0 else None)
         if start_step == 0:
             self.writer.add_text("config", "```\n" + self.config_yaml + "\n```", 0)
 
