@@ -105,3 +105,41 @@ def test_auto_target_follows_the_declared_velocity_noise():
     assert resolve_qdd_target("auto", 0.05) == "smoothed"
     assert resolve_qdd_target("auto", 0.0) == "finite_difference"
     assert resolve_qdd_target("true", 0.05) == "true"
+
+
+def test_a_glitch_drops_the_windows_that_hold_it_and_nothing_else():
+    """Noisy ramps (4 arms, 2 joints); one qd reading of arm 2 scaled x1e3 at step 30: exactly
+    the samples whose window holds it are dropped for arm 2; every other sample is unchanged."""
+    g = torch.Generator().manual_seed(0)
+    dt, T = 1e-3, 200
+    t = torch.arange(T, dtype=torch.float64)[:, None, None] * dt
+    qd = 0.5 + 3.0 * t + 0.05 * torch.randn(T, 4, 2, generator=g, dtype=torch.float64)
+    q = 0.2 + 0.5 * t + 1.5 * t ** 2 + 0.01 * torch.randn(T, 4, 2, generator=g, dtype=torch.float64)
+    tau = torch.ones(T, 4, 2, dtype=torch.float64)
+    glitchy = qd.clone()
+    glitchy[30, 2, 1] *= 1e3
+    out = {}
+    for name, v in (("clean", qd), ("glitch", glitchy)):
+        s = WindowedAcceleration(dt, 0.05)
+        rows = []
+        for k in range(T):
+            s.push(q[k], v[k], tau[k])
+            smp = s.sample()
+            rows.append(None if smp is None else smp)
+        out[name] = (rows, s.n_glitch_dropped)
+    N = WindowedAcceleration(dt, 0.05).N
+    assert out["clean"][1] == 0
+    # windows end at steps N-1 .. T-1; those holding step 30 end at max(N-1, 30) .. 30+N-1
+    assert out["glitch"][1] == 30 + N - 1 - max(N - 1, 30) + 1
+    for k, (a, b) in enumerate(zip(out["clean"][0], out["glitch"][0])):
+        if a is None:
+            assert b is None
+            continue
+        holds = k - N + 1 <= 30 <= k
+        if holds:
+            assert b[0].shape[0] == 3
+            torch.testing.assert_close(b[1], a[1][[0, 1, 3]], rtol=0, atol=0)
+        else:
+            torch.testing.assert_close(b[1], a[1], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="hampel"):
+        WindowedAcceleration(dt, 0.05, hampel=-1.0)

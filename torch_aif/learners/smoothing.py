@@ -31,6 +31,13 @@ noise is divided by ``sqrt(N)``. The price is a delay of ``m dt`` (the sample de
 centre of the window) and the smoothing bias above. A sample whose window touches a joint stop
 (sensed ``q`` within ``margin`` of a limit at any step of it) is dropped: the stop is an impact,
 not the smooth dynamics ``h`` models.
+
+Glitches: one glitching reading (a finite outlier, ``sim.noise.glitch_rate``) would corrupt every
+sample whose window holds it, ``N`` samples in a row, far more than the learner's outlier gate
+takes for isolated outliers. So a sample is also dropped when a sensed ``q`` or ``qd`` in its window
+lies more than ``hampel`` robust standard deviations from the window's median (the Hampel
+identifier: scale ``1.4826 MAD`` of the window; a smooth signal over 50 ms, a ramp plus noise,
+stays within ~2 of them; default ``hampel = 8``, 0 = off).
 """
 from __future__ import annotations
 
@@ -48,6 +55,8 @@ class WindowedAcceleration:
             least 2 (``N = 3``: the fit is then the central difference).
         q_lower, q_upper: joint limits ``(n,)`` (or ``None``) for dropping samples at a stop.
         margin: distance to a limit that counts as "at the stop" [rad].
+        hampel: drop a sample whose window holds a sensed ``q``/``qd`` this many robust standard
+            deviations from the window's median (module doc; 0 = off).
 
     ``push(q, qd, tau)`` once per step with the sensed ``q, qd (*B, n)`` of that step and the torque
     ``tau (*B, n)`` applied over the step that led to it; ``sample()`` returns
@@ -55,7 +64,8 @@ class WindowedAcceleration:
     window (``B'`` = arms not at a stop), or ``None`` until the window is full.
     """
 
-    def __init__(self, dt: float, window: float = 0.05, q_lower=None, q_upper=None, margin: float = 1e-3):
+    def __init__(self, dt: float, window: float = 0.05, q_lower=None, q_upper=None, margin: float = 1e-3,
+                 hampel: float = 8.0):
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"WindowedAcceleration: dt must be > 0, got {dt!r}")
         if not (math.isfinite(window) and window >= 0):
@@ -64,6 +74,10 @@ class WindowedAcceleration:
         self.m = max(1, int(round(window / (2.0 * dt))))
         self.N = 2 * self.m + 1
         self.q_lower, self.q_upper, self.margin = q_lower, q_upper, float(margin)
+        if not (math.isfinite(hampel) and hampel >= 0):
+            raise ValueError(f"WindowedAcceleration: hampel must be >= 0, got {hampel!r}")
+        self.hampel = float(hampel)
+        self.n_glitch_dropped = 0                                     # samples dropped by it
         i = torch.arange(self.N, dtype=torch.float64) - self.m
         S = float((i ** 2).sum())
         self._w = i / (self.dt * S)                                   # slope weights (N,)
@@ -105,6 +119,15 @@ class WindowedAcceleration:
         if self.q_lower is not None:
             lo, hi = self.q_lower.to(q), self.q_upper.to(q)
             keep = ((q > lo + self.margin) & (q < hi - self.margin)).all(-1).all(0)
+        if self.hampel > 0:
+            glitch = torch.zeros_like(keep)
+            for sig in (q, qd):                                      # (N, *B, n)
+                med = sig.median(0).values
+                dev = (sig - med).abs()
+                scale = 1.4826 * dev.median(0).values
+                glitch = glitch | (dev > self.hampel * scale + 1e-12).any(0).any(-1)
+            self.n_glitch_dropped += int((glitch & keep).sum())
+            keep = keep & ~glitch
         keep = keep.reshape(-1)
         x = torch.cat([tau_bar, q_c, qd_c], -1).reshape(-1, 3 * n)[keep]
         return x, qdd.reshape(-1, n)[keep]
