@@ -52,17 +52,12 @@ def _clean(kind, data):
     return _CLEAN[kind]
 
 
-_STUCK_MLP = pytest.mark.xfail(strict=True, reason=(
-    "measured 3.5x (nMSE 1.44e-3 vs 4.05e-4): a stuck in-range target is caught by the residual "
-    "test only once the model is good (92 of 200 rows here); the rows that got in before stay in "
-    "the MLP's replay buffer and are replayed (on the robot's h stream: 1.14x, bench_faults.py)"))
 CASES = [(k, f) for k in ("mlp", "gp", "lwpr") for f in FAULT_KINDS]
 
 
 @pytest.mark.parametrize("kind,fault", [
-    pytest.param(k, f, marks=[m for m in (_STUCK_MLP if (k, f) == ("mlp", "stuck") else None,
-                                          pytest.mark.slow if k != "mlp" else None) if m],
-                 id=f"{k}-{f}") for k, f in CASES])
+    pytest.param(k, f, marks=[pytest.mark.slow] if k != "mlp" else [], id=f"{k}-{f}")
+    for k, f in CASES])
 def test_one_percent_outliers_cost_at_most_2x(kind, fault, data):
     x, y, xe, ye = data
     clean = _clean(kind, data)
@@ -71,10 +66,10 @@ def test_one_percent_outliers_cost_at_most_2x(kind, fault, data):
     e, st, p = _run(kind, xb, yb, xe, ye)
     assert st["always_finite"] and model_is_finite(p)
     assert e < 2.0 * clean, f"{kind} {fault}: nMSE {e:.3g} vs clean {clean:.3g}"
-    if fault != "stuck":                                 # scaled rows are all caught and counted
-        # (plus at most 0.2 % of the clean rows: new extremes of the trajectory)
-        assert len(rows) - 2 <= st["gated"] <= len(rows) + 40
-        assert int(p.gate.n_gated) == st["gated"]
+    # every corrupted row is caught and counted (a stuck one from its second occurrence on), plus
+    # at most 0.2 % of the clean rows (new extremes of the trajectory)
+    assert len(rows) - 2 <= st["gated"] <= len(rows) + 40
+    assert int(p.gate.n_gated) == st["gated"]
 
 
 def test_without_the_gate_the_same_outliers_break_the_mlp(data):

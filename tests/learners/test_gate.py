@@ -149,7 +149,7 @@ def test_residual_test_catches_an_in_range_stuck_target_of_a_trained_model():
     for residual in (True, False):
         torch.manual_seed(0)
         p = make_predictor("gp", 2, 1)
-        p.set_gate(residual=residual)
+        p.set_gate(residual=residual, stuck=False)         # the residual test alone
         for s in range(0, 2500, 100):
             p.update(x[s:s + 100], y[s:s + 100])
         probe_x = x[2500:2600]
@@ -169,3 +169,17 @@ def test_checkpoints_from_before_the_residual_test_load():
     q = make_predictor("mlp", 2, 1)
     q.load_state_dict(state)
     assert int(q.gate.n_accepted) == 100 and int(q.gate.n_resid) == 0
+
+
+def test_exact_repeats_of_a_target_are_rejected_as_a_stuck_sensor():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(400, 2, generator=g) * 4 - 2
+    y = torch.sin(x[:, :1]) * torch.cos(x[:, 1:]) + 0.01 * torch.randn(400, 1, generator=g)
+    p = make_predictor("mlp", 2, 1)
+    p.set_gate(residual=False)
+    assert p.update(x[:300], y[:300])["gated"] == 0       # noisy data never repeats
+    frozen = y[300:].clone()
+    frozen[20:] = frozen[19]                              # the sensor freezes at row 19
+    st = p.update(x[300:], frozen)
+    assert st["gated"] == 80 and int(p.gate.n_stuck) == 80
+    assert float(p.gate.rate) == 0.0                      # a freeze never opens the gate

@@ -30,6 +30,12 @@ the median ``m_i``, the robust scale ``s_i = 1.4826 MAD_i`` and the range ``r_i 
   so old residuals would make the test lax). This catches what the scale test cannot: a target
   stuck at an in-range value, which a trained model predicts badly.
 
+* **A stuck sensor** (``stuck``, on by default): a target row ``y`` bit-for-bit equal to one of
+  the last ``capacity`` target rows offered (or to an earlier row of the same call) is
+  rejected. Continuous, noisy measurements never repeat exactly; a frozen sensor repeats its
+  last value. The first reading of a freeze passes; every repeat after it is caught. Like gross
+  rows, repeats never open the gate.
+
 A CHANGE OF THE BODY IS NOT AN OUTLIER
 --------------------------------------
 Outliers are rare; a real change (a payload, a region of the joint space not visited before)
@@ -72,13 +78,14 @@ class OutlierGate(nn.Module):
         residual_after: accepted rows before the residual test starts (default 1000).
         residual_sigma: robust z-score of a residual above which a row fails (default 30).
         num_outputs: ``d_out`` (the size of the residual rows); 0 disables the residual test.
+        stuck: reject exact repeats of recent target rows (default True; needs ``num_outputs``).
     """
 
     def __init__(self, num_features: int, *, sigma: float = 12.0, hard: float = 1e3,
                  open_rate: float = 0.2, horizon: int = 200, capacity: int = 512,
                  min_rows: int = 32, enabled: bool = True, refresh: int = 16,
                  residual: bool = True, residual_after: int = 1000, residual_sigma: float = 30.0,
-                 num_outputs: int = 0):
+                 num_outputs: int = 0, stuck: bool = True):
         super().__init__()
         name = "OutlierGate"
         for key, val in (("sigma", sigma), ("hard", hard), ("residual_sigma", residual_sigma)):
@@ -92,7 +99,7 @@ class OutlierGate(nn.Module):
                              ("min_rows", min_rows, 2), ("refresh", refresh, 1)):
             if isinstance(val, bool) or not isinstance(val, int) or val < lo:
                 raise ValueError(f"{name}: {key} must be an int >= {lo}, got {val!r}")
-        for key, val in (("enabled", enabled), ("residual", residual)):
+        for key, val in (("enabled", enabled), ("residual", residual), ("stuck", stuck)):
             if not isinstance(val, bool):
                 raise ValueError(f"{name}: {key} must be true or false, got {val!r}")
         if isinstance(residual_after, bool) or not isinstance(residual_after, int) or residual_after < 0:
@@ -108,6 +115,10 @@ class OutlierGate(nn.Module):
         ring = capacity // 2 if self.residual else 0
         self.register_buffer("resid", torch.zeros(ring, self.d_out))
         self.register_buffer("n_resid", torch.zeros((), dtype=torch.long))
+        self.stuck = bool(stuck) and self.d_out > 0 and enabled
+        self.register_buffer("recent_y", torch.zeros(capacity if self.stuck else 0, self.d_out))
+        self.register_buffer("n_recent", torch.zeros((), dtype=torch.long))
+        self.register_buffer("n_stuck", torch.zeros((), dtype=torch.long))
         # a disabled gate keeps no rows (analytic models carry it in their state_dict)
         self.register_buffer("reservoir", torch.zeros(capacity if enabled else 0, self.d))
         self.register_buffer("n_accepted", torch.zeros((), dtype=torch.long))
@@ -123,7 +134,7 @@ class OutlierGate(nn.Module):
         return dict(sigma=self.sigma, hard=self.hard, open_rate=self.open_rate, horizon=self.horizon,
                     capacity=self.capacity, min_rows=self.min_rows, enabled=self.enabled,
                     refresh=self.refresh, residual=self.residual, residual_after=self.residual_after,
-                    residual_sigma=self.residual_sigma)
+                    residual_sigma=self.residual_sigma, stuck=self.stuck)
 
     @property
     def wants_residuals(self) -> bool:
@@ -177,6 +188,23 @@ class OutlierGate(nn.Module):
         dev = (r.to(med.dtype) - med).abs()
         return ((dev > self.residual_sigma * s) & (rng > 0)).any(-1)
 
+    def _repeats(self, y: torch.Tensor) -> torch.Tensor:
+        """Rows of ``y (N, d_out)`` equal, bit for bit, to a remembered or an earlier row."""
+        m = min(int(self.n_recent), self.recent_y.shape[0])
+        y = y.to(self.recent_y.dtype)
+        rep = torch.zeros(y.shape[0], dtype=torch.bool, device=y.device)
+        if m:
+            rep = (y[:, None, :] == self.recent_y[None, :m, :]).all(-1).any(-1)
+        if y.shape[0] > 1:
+            same = (y[:, None, :] == y[None, :, :]).all(-1)
+            rep = rep | torch.tril(same, diagonal=-1).any(-1)
+        cap = self.recent_y.shape[0]
+        new = y[-cap:]
+        idx = (torch.arange(new.shape[0]) + int(self.n_recent)) % cap
+        self.recent_y[idx] = new
+        self.n_recent += new.shape[0]
+        return rep
+
     def _push_residuals(self, r: torch.Tensor) -> None:
         cap = self.resid.shape[0]
         r = r.to(self.resid.dtype)[-cap:]
@@ -214,6 +242,10 @@ class OutlierGate(nn.Module):
             gross = ((dev > self.hard * r) & tested).any(-1)
             if res is not None:
                 fail = fail | self._residual_fail(res)
+            if self.stuck:
+                rep = self._repeats(v[:, self.d - self.d_out:])
+                self.n_stuck += int(rep.sum())
+                fail, gross = fail | rep, gross | rep
             plain = fail & ~gross
             # open on the evidence of the rows before this batch: one burst of outliers in a
             # single call is rejected, a change that persists opens the gate on the next call
@@ -236,7 +268,7 @@ class OutlierGate(nn.Module):
         if not any(k.startswith(prefix) for k in state_dict):
             return
         # saved before the residual test existed: its ring starts empty
-        for name in ("resid", "n_resid"):
+        for name in ("resid", "n_resid", "recent_y", "n_recent", "n_stuck"):
             if prefix + name not in state_dict:
                 state_dict[prefix + name] = getattr(self, name).clone()
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
