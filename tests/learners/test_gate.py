@@ -183,3 +183,12 @@ def test_exact_repeats_of_a_target_are_rejected_as_a_stuck_sensor():
     st = p.update(x[300:], frozen)
     assert st["gated"] == 80 and int(p.gate.n_stuck) == 80
     assert float(p.gate.rate) == 0.0                      # a freeze never opens the gate
+
+
+def test_a_disabled_gate_loads_a_gated_checkpoint():
+    p = make_predictor("mlp", 2, 1)
+    p.update(torch.randn(100, 2), torch.randn(100, 1))
+    q = make_predictor("mlp", 2, 1)
+    q.set_gate(enabled=False)
+    q.load_state_dict(p.state_dict())
+    torch.testing.assert_close(q(torch.zeros(3, 2)), p(torch.zeros(3, 2)))

@@ -264,8 +264,9 @@ class OutlierGate(nn.Module):
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
                               unexpected_keys, error_msgs):
-        # learners saved before the gate existed: start the gate from scratch
-        if not any(k.startswith(prefix) for k in state_dict):
+        # learners saved before the gate existed start the gate from scratch; a disabled gate
+        # (h.gate.enabled=false on a pretrained model) ignores the saved one
+        if not self.enabled or not any(k.startswith(prefix) for k in state_dict):
             return
         # saved before the residual test existed: its ring starts empty
         for name in ("resid", "n_resid", "recent_y", "n_recent", "n_stuck"):
