@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Regenerates results/robust/*/*.json (issue 14: glitching sensors, online learning from them).
+# sim=noisy agent=noisy (0.01 rad, 0.05 rad/s, 1 px; Huber sensory energies, c = 1), GP models
+# learned under that noise, home goal + 10 random joint goals, 5 s, seed 0. Glitches: 0.1 % of the
+# readings of every modality multiplied by 1e3 (sim.noise.glitch_rate=0.001). Runs go to runs/
+# (ignored); the metrics are copied here.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+N="sim=noisy progress=false"
+L="learn.duration=5 learn.eval_period=1.0 learn.heldout_duration=3.0"
+G="sim.noise.glitch_rate=0.001"
+for robot in default arm3dof; do
+  if [ "$robot" = default ]; then RO=""; else RO="robot.urdf=tests/assets/arm3dof_skew.urdf"; fi
+  python train/learn.py predictor=gp $N $L $RO name=robust_${robot}_gp
+  R="predictor=gp $N agent=noisy goal.n_random=10 figures=false $RO pretrained=runs/learn/robust_${robot}_gp"
+  python train/reach.py $R name=robust_${robot}_noisy
+  python train/reach.py $R $G learn_online=false name=robust_${robot}_glitch_off
+  python train/reach.py $R $G name=robust_${robot}_glitch
+  for r in learn/robust_${robot}_gp reach/robust_${robot}_noisy reach/robust_${robot}_glitch_off reach/robust_${robot}_glitch; do
+    cp "runs/$r/metrics.json" "results/robust/$robot/$(basename "$r").json"
+  done
+done
+# the row "before the Hampel windows" was measured at commit c71c8b9 (same command as the
+# last reach above, default arm): results/robust/default/robust_default_glitch_before_hampel.json
