@@ -192,3 +192,14 @@ def test_a_disabled_gate_loads_a_gated_checkpoint():
     q.set_gate(enabled=False)
     q.load_state_dict(p.state_dict())
     torch.testing.assert_close(q(torch.zeros(3, 2)), p(torch.zeros(3, 2)))
+
+
+def test_a_stream_that_starts_at_rest_is_not_locked_out():
+    """Most rows exactly at rest (MAD 0), then the arm moves: the moving rows get in."""
+    rest = torch.zeros(200, 3)
+    t = torch.linspace(0, 1, 400)[:, None]
+    moving = torch.cat([0.5 * t, 2.0 * t ** 2, torch.sin(3 * t)], -1)
+    gate = OutlierGate(3)
+    gate(rest)
+    accepted = torch.cat([gate(moving[s:s + 10]) for s in range(0, 400, 10)])
+    assert bool(accepted[-100:].all())

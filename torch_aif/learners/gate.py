@@ -44,7 +44,12 @@ exponential average over ``horizon`` rows (gross rows excluded); while that rate
 before the current call) is above
 ``open_rate`` (default 0.2, twenty times the 1 % outlier rate of the fault-injection tests) the
 gate is **open**: failing rows are accepted (and enter the reservoir, so the scale grows to the
-new data and the gate closes again), and only gross rows are rejected.
+new data and the gate closes again), except gross rows and rows beyond ``open_sigma`` (default
+100) robust standard deviations: no change of the body moves a reading that far at once, and
+without this bound a spell of failing rows (a model's heavy-tailed errors in a new region, a
+glitch burst) let x1e3 outliers in while the gate was open. Those far rows are let in only
+after ``horizon`` rows in a row were all rejected (a stream that starts at rest, MAD 0, and then
+moves would otherwise lock itself out); gross rows never.
 
 The gate's state is buffers (saved with the learner, so a resumed run gates exactly as the
 uninterrupted one); the reservoir's replacement slots come from a deterministic low-discrepancy
@@ -79,16 +84,19 @@ class OutlierGate(nn.Module):
         residual_sigma: robust z-score of a residual above which a row fails (default 30).
         num_outputs: ``d_out`` (the size of the residual rows); 0 disables the residual test.
         stuck: reject exact repeats of recent target rows (default True; needs ``num_outputs``).
+        open_sigma: rows beyond this robust z-score are rejected even while the gate is open
+            (default 100).
     """
 
     def __init__(self, num_features: int, *, sigma: float = 12.0, hard: float = 1e3,
                  open_rate: float = 0.2, horizon: int = 200, capacity: int = 512,
                  min_rows: int = 32, enabled: bool = True, refresh: int = 16,
                  residual: bool = True, residual_after: int = 1000, residual_sigma: float = 30.0,
-                 num_outputs: int = 0, stuck: bool = True):
+                 num_outputs: int = 0, stuck: bool = True, open_sigma: float = 100.0):
         super().__init__()
         name = "OutlierGate"
-        for key, val in (("sigma", sigma), ("hard", hard), ("residual_sigma", residual_sigma)):
+        for key, val in (("sigma", sigma), ("hard", hard), ("residual_sigma", residual_sigma),
+                         ("open_sigma", open_sigma)):
             if isinstance(val, bool) or not isinstance(val, (int, float)) or not val > 0 \
                     or not math.isfinite(val):
                 raise ValueError(f"{name}: {key} must be a finite number > 0, got {val!r}")
@@ -112,6 +120,7 @@ class OutlierGate(nn.Module):
         self.residual = bool(residual) and self.d_out > 0 and enabled
         self.residual_after = residual_after
         self.residual_sigma = float(residual_sigma)
+        self.open_sigma = float(open_sigma)
         ring = capacity // 2 if self.residual else 0
         self.register_buffer("resid", torch.zeros(ring, self.d_out))
         self.register_buffer("n_resid", torch.zeros((), dtype=torch.long))
@@ -119,6 +128,7 @@ class OutlierGate(nn.Module):
         self.register_buffer("recent_y", torch.zeros(capacity if self.stuck else 0, self.d_out))
         self.register_buffer("n_recent", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_stuck", torch.zeros((), dtype=torch.long))
+        self.register_buffer("n_in_a_row", torch.zeros((), dtype=torch.long))   # rows rejected in a row
         # a disabled gate keeps no rows (analytic models carry it in their state_dict)
         self.register_buffer("reservoir", torch.zeros(capacity if enabled else 0, self.d))
         self.register_buffer("n_accepted", torch.zeros((), dtype=torch.long))
@@ -134,7 +144,7 @@ class OutlierGate(nn.Module):
         return dict(sigma=self.sigma, hard=self.hard, open_rate=self.open_rate, horizon=self.horizon,
                     capacity=self.capacity, min_rows=self.min_rows, enabled=self.enabled,
                     refresh=self.refresh, residual=self.residual, residual_after=self.residual_after,
-                    residual_sigma=self.residual_sigma, stuck=self.stuck)
+                    residual_sigma=self.residual_sigma, stuck=self.stuck, open_sigma=self.open_sigma)
 
     @property
     def wants_residuals(self) -> bool:
@@ -240,6 +250,10 @@ class OutlierGate(nn.Module):
             tested = r > 0
             fail = ((dev > self.sigma * s) & tested).any(-1)
             gross = ((dev > self.hard * r) & tested).any(-1)
+            # far: beyond open_sigma robust sigmas (the scale floored at range / 20): not accepted
+            # while the gate is open, only after `horizon` rows in a row were all rejected (a
+            # stream that starts at rest, MAD 0, then moves fast must not lock itself out)
+            far = ((dev > self.open_sigma * torch.maximum(s, r / 20)) & tested).any(-1) & ~gross
             if res is not None:
                 fail = fail | self._residual_fail(res)
             if self.stuck:
@@ -250,12 +264,19 @@ class OutlierGate(nn.Module):
             # open on the evidence of the rows before this batch: one burst of outliers in a
             # single call is rejected, a change that persists opens the gate on the next call
             is_open = float(self.rate) > self.open_rate
+            locked = int(self.n_in_a_row) >= self.horizon
             a = 1.0 - (1.0 - 1.0 / self.horizon) ** n
             self.rate.mul_(1.0 - a).add_(a * float(plain.sum()) / n)
-            accept = ~fail | (plain & is_open)
+            accept = ~fail | (plain & ~far & is_open) | (plain & far & locked)
+            if locked and bool((plain & far).any()):
+                self.stats_at.fill_(-1)        # an escape: the next call sees the new rows
             if is_open:
                 self.n_open += int((plain & accept).sum())
         self.n_gated += int((~accept).sum())
+        if bool(accept.any()):
+            self.n_in_a_row.zero_()
+        else:
+            self.n_in_a_row += n
         self._offer(v[accept])
         if res is not None and bool(accept.any()):
             ok = accept & torch.isfinite(res).all(-1)
@@ -269,7 +290,7 @@ class OutlierGate(nn.Module):
         if not self.enabled or not any(k.startswith(prefix) for k in state_dict):
             return
         # saved before the residual test existed: its ring starts empty
-        for name in ("resid", "n_resid", "recent_y", "n_recent", "n_stuck"):
+        for name in ("resid", "n_resid", "recent_y", "n_recent", "n_stuck", "n_in_a_row"):
             if prefix + name not in state_dict:
                 state_dict[prefix + name] = getattr(self, name).clone()
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
