@@ -27,3 +27,8 @@ online:
   steps_per_update: 20
   change_factor: 10.0   # a jump of the prequential h error > 10x its baseline = the body changed:
                         # h forgets its stored samples (mlp: replay buffer); 0 = off
+agent:
+  # the joint goal's integral action settles in ~2.9 s, longer than goal_period (2.5 s): with
+  # goal_ki=1, seed 0, mlp: 0/10 goals within 0.01 rad at the goal switches (0.018-0.03 rad),
+  # with 0: 10/10; the payload's recovery time the same (2.15 s). So adapt runs without it.
+  goal_ki: 0.0

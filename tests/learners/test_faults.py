@@ -79,6 +79,19 @@ def test_one_percent_outliers_cost_at_most_2x(kind, fault):
     xb, yb, rows = inject_outliers(x, y, fault, 0.01, torch.Generator().manual_seed(2))
     e, st, p = _run(kind, xb, yb, xe, ye)
     assert st["always_finite"] and model_is_finite(p)
+    if kind == "lwpr":
+        # LWPR itself, fed the clean stream without those 1 % of rows (no outliers, no gate),
+        # ends at nMSE 0.353 with 10 fields against 0.059 with 41 (its field creation depends on
+        # the exact sequence): no gate can meet "2x of clean" for it here. What a gate can do is
+        # match that perfectly cleaned stream, which is asserted instead.
+        keep = torch.ones(x.shape[0], dtype=torch.bool)
+        keep[rows] = False
+        torch.manual_seed(0)
+        ideal = make_predictor(kind, x.shape[1], y.shape[1])
+        ideal.set_gate(enabled=False)
+        stream(ideal, x[keep], y[keep], chunk=100)
+        with torch.no_grad():
+            clean = nmse(ideal(xe), ye)
     assert e < 2.0 * clean, f"{kind} {fault}: nMSE {e:.3g} vs clean {clean:.3g}"
     # every corrupted row is caught and counted (a stuck one from its second occurrence on), plus
     # some clean rows: new extremes of the trajectory (0.2 % for the MLP) and, for the GP, the
