@@ -58,6 +58,7 @@ def _run(kind, x, y, xe, ye):
 
 
 _CLEAN = {}
+_IDEAL = {}
 
 
 def _clean(kind):
@@ -84,14 +85,17 @@ def test_one_percent_outliers_cost_at_most_2x(kind, fault):
         # ends at nMSE 0.353 with 10 fields against 0.059 with 41 (its field creation depends on
         # the exact sequence): no gate can meet "2x of clean" for it here. What a gate can do is
         # match that perfectly cleaned stream, which is asserted instead.
-        keep = torch.ones(x.shape[0], dtype=torch.bool)
-        keep[rows] = False
-        torch.manual_seed(0)
-        ideal = make_predictor(kind, x.shape[1], y.shape[1])
-        ideal.set_gate(enabled=False)
-        stream(ideal, x[keep], y[keep], chunk=100)
-        with torch.no_grad():
-            clean = nmse(ideal(xe), ye)
+        key = tuple(rows.tolist())            # the same rows for every fault kind (seed 2)
+        if key not in _IDEAL:
+            keep = torch.ones(x.shape[0], dtype=torch.bool)
+            keep[rows] = False
+            torch.manual_seed(0)
+            ideal = make_predictor(kind, x.shape[1], y.shape[1])
+            ideal.set_gate(enabled=False)
+            stream(ideal, x[keep], y[keep], chunk=100)
+            with torch.no_grad():
+                _IDEAL[key] = nmse(ideal(xe), ye)
+        clean = _IDEAL[key]
     assert e < 2.0 * clean, f"{kind} {fault}: nMSE {e:.3g} vs clean {clean:.3g}"
     # every corrupted row is caught and counted (a stuck one from its second occurrence on), plus
     # some clean rows: new extremes of the trajectory (0.2 % for the MLP) and, for the GP, the
