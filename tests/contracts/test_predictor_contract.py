@@ -248,7 +248,10 @@ def test_memory_bounded_after_many_samples(kind):
         xb = (torch.rand(n_total // 20, 2, generator=g) * 2 - 1) * torch.pi
         p.update(xb, _target(xb))
         sizes.append(_state_numel(p))
-    assert int(p.n_seen) == n_total
+    # every row is learned or counted by the outlier gate (a few clean rows of the uniform
+    # stream fail its prediction-error test: heavy-tailed residuals), never silently lost
+    assert int(p.n_seen) + int(p.gate.n_gated) == n_total
+    assert int(p.gate.n_gated) <= n_total // 1000
     # state stops growing: no growth over the last 40% of the stream, and no tensor of the
     # state scales with the number of samples seen
     assert sizes[-1] <= sizes[11], f"{kind}: state still growing: {sizes}"
