@@ -29,7 +29,7 @@ BAD = [
     ("learn", ["+h.options.depth=3"], "h.options.depth", "unknown option"),  # option the learner lacks
     ("learn", ["h.options.depth=3"], "h.options.depth", "+"),                # new option without the +
     ("learn", ["+h.options.replay_ratio=0"], "h.options.replay_ratio", "> 0"),  # mlp training budget
-    ("learn", ["+g_v.options.max_grad_norm=-1"], "g_v.options.max_grad_norm", ">= 0"),
+    ("learn", ["g_v.options.max_grad_norm=-1"], "g_v.options.max_grad_norm", ">= 0"),
     ("learn", ["h.options.steps_per_update=0"], "h.options.steps_per_update", ">= 1"),
     ("learn", ["robot.urdf=/no/such/arm.urdf"], "robot.urdf", "not found"),  # missing URDF
     ("learn", ["robot.gravity=[0,0]"], "robot.gravity", "3 values"),
