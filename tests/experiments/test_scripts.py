@@ -121,7 +121,16 @@ def test_reach_with_learned_models_learning_online(tmp_path, learned):
     assert m["learn_online"] is True and m["n_goals"] == 1
     ck = torch.load(d / "checkpoint.pt", weights_only=True)
     learned_h = torch.load(learned[0] / "checkpoint.pt", weights_only=True)["h"]
-    assert int(ck["h"]["n_seen"]) > int(learned_h["n_seen"])        # h kept learning while reaching
+    # every online row reached h: learned, or counted by its outlier gate (the tiny exploration of
+    # this test spans a narrow range, so the reach's rows can all lie outside it)
+    seen = lambda s: int(s["n_seen"]) + int(s.get("gate.n_gated", torch.tensor(0)))  # noqa: E731
+    assert seen(ck["h"]) > seen(learned_h)
+    # with the gate off, h kept learning while reaching
+    d2, _ = _run("reach", tmp_path, *MLP, f"pretrained={learned[0]}", "duration=0.06", "learn_online=true",
+                 "online.sample_period=0.004", "online.update_period=0.02", "+h.gate.enabled=false",
+                 name="nogate")
+    ck2 = torch.load(d2 / "checkpoint.pt", weights_only=True)
+    assert int(ck2["h"]["n_seen"]) > int(learned_h["n_seen"])
 
 
 @pytest.mark.slow
