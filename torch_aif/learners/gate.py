@@ -181,11 +181,12 @@ class OutlierGate(nn.Module):
         fill = max(0, min(cap - k0, v.shape[0]))
         if fill:
             self.reservoir[k0:k0 + fill] = v[:fill]
-        for i in range(fill, v.shape[0]):
-            k = k0 + i + 1  # rows accepted so far, this one included
-            j = int(math.fmod(k * _GOLDEN, 1.0) * k)
-            if j < cap:
-                self.reservoir[j] = v[i]
+        if v.shape[0] > fill:
+            # k: rows accepted so far, this one included; slot j = floor(frac(k g) k), kept if < cap
+            k = torch.arange(k0 + fill + 1, k0 + v.shape[0] + 1, dtype=torch.float64)
+            j = torch.floor(torch.remainder(k * _GOLDEN, 1.0) * k).long()
+            for i, jj in zip((torch.nonzero(j < cap).flatten() + fill).tolist(), j[j < cap].tolist()):
+                self.reservoir[jj] = v[i]      # in order: a later row replaces an earlier one
         self.n_accepted += v.shape[0]
 
     # ------------------------------------------------------------------ the gate
@@ -205,9 +206,12 @@ class OutlierGate(nn.Module):
         rep = torch.zeros(y.shape[0], dtype=torch.bool, device=y.device)
         if m:
             rep = (y[:, None, :] == self.recent_y[None, :m, :]).all(-1).any(-1)
-        if y.shape[0] > 1:
-            same = (y[:, None, :] == y[None, :, :]).all(-1)
-            rep = rep | torch.tril(same, diagonal=-1).any(-1)
+        if y.shape[0] > 1:   # a repeat of an earlier row of this call: O(N log N), not N^2
+            _, inv = torch.unique(y, dim=0, return_inverse=True)
+            order = torch.arange(y.shape[0], device=y.device)
+            first = torch.full((int(inv.max()) + 1,), y.shape[0], dtype=order.dtype, device=y.device)
+            first = first.scatter_reduce(0, inv, order, reduce="amin")
+            rep = rep | (first[inv] != order)
         cap = self.recent_y.shape[0]
         new = y[-cap:]
         idx = (torch.arange(new.shape[0]) + int(self.n_recent)) % cap
