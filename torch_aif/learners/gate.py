@@ -206,7 +206,10 @@ class OutlierGate(nn.Module):
         rep = torch.zeros(y.shape[0], dtype=torch.bool, device=y.device)
         if m:
             rep = (y[:, None, :] == self.recent_y[None, :m, :]).all(-1).any(-1)
-        if y.shape[0] > 1:   # a repeat of an earlier row of this call: O(N log N), not N^2
+        if 1 < y.shape[0] <= 64:   # a repeat of an earlier row of this call
+            same = (y[:, None, :] == y[None, :, :]).all(-1)
+            rep = rep | torch.tril(same, diagonal=-1).any(-1)
+        elif y.shape[0] > 64:      # (large calls: O(N log N), not N^2 memory)
             _, inv = torch.unique(y, dim=0, return_inverse=True)
             order = torch.arange(y.shape[0], device=y.device)
             first = torch.full((int(inv.max()) + 1,), y.shape[0], dtype=order.dtype, device=y.device)
