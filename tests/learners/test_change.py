@@ -73,8 +73,9 @@ def test_forgetting_clears_the_replay_buffer_but_keeps_the_model():
     assert h.forget_samples() == 40
     assert len(h.buffer) == 0
     assert torch.equal(h(x), before)          # the model itself is kept
-    h.update(x[:5], x[:5, :2])                # and it keeps learning from the new samples
-    assert len(h.buffer) == 5
+    x2 = torch.randn(5, 3)                    # new samples (the outlier gate drops exact
+    h.update(x2, x2[:, :2])                   # repeats of old targets as a stuck sensor)
+    assert len(h.buffer) == 5                 # and it keeps learning from the new samples
 
 
 def test_online_learning_forgets_when_the_stream_changes():
