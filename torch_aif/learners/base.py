@@ -114,12 +114,11 @@ class Predictor(nn.Module, abc.ABC):
     def set_gate(self, **options) -> OutlierGate:
         """Replace the outlier gate by a fresh one with these :class:`OutlierGate` options
         (``sigma``, ``hard``, ``open_rate``, ``horizon``, ``capacity``, ``min_rows``, ``enabled``,
-        ``refresh``, ``residual``, ``residual_after``); call it before the first ``update``.
-        Returns the new gate."""
+        ``refresh``, ``residual``, ``residual_after``, ``residual_sigma``, ``stuck``,
+        ``open_sigma``); call it before the first ``update``. Returns the new gate."""
         options.setdefault("num_outputs", self.out_features)
         gate = OutlierGate(self.in_features + self.out_features, **options)
-        ref = self.n_seen
-        self.gate = gate.to(device=ref.device)
+        self.gate = gate.to(device=self.n_seen.device)
         return self.gate
 
     # ------------------------------------------------------------------ checks

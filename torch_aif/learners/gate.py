@@ -140,12 +140,6 @@ class OutlierGate(nn.Module):
         self.register_buffer("n_gated", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_open", torch.zeros((), dtype=torch.long))
 
-    def options(self) -> dict:
-        return dict(sigma=self.sigma, hard=self.hard, open_rate=self.open_rate, horizon=self.horizon,
-                    capacity=self.capacity, min_rows=self.min_rows, enabled=self.enabled,
-                    refresh=self.refresh, residual=self.residual, residual_after=self.residual_after,
-                    residual_sigma=self.residual_sigma, stuck=self.stuck, open_sigma=self.open_sigma)
-
     @property
     def wants_residuals(self) -> bool:
         """True when the next call should get the model's residuals (``forward(v, r)``)."""
@@ -215,20 +209,17 @@ class OutlierGate(nn.Module):
             first = torch.full((int(inv.max()) + 1,), y.shape[0], dtype=order.dtype, device=y.device)
             first = first.scatter_reduce(0, inv, order, reduce="amin")
             rep = rep | (first[inv] != order)
-        cap = self.recent_y.shape[0]
-        new = y[-cap:]
-        idx = (torch.arange(new.shape[0]) + int(self.n_recent)) % cap
-        self.recent_y[idx] = new
-        self.n_recent += new.shape[0]
+        self._ring_push(self.recent_y, self.n_recent, y)
         return rep
 
-    def _push_residuals(self, r: torch.Tensor) -> None:
-        cap = self.resid.shape[0]
-        r = r.to(self.resid.dtype)[-cap:]
-        k = int(self.n_resid)
-        idx = (torch.arange(r.shape[0]) + k) % cap
-        self.resid[idx] = r
-        self.n_resid += r.shape[0]
+    @staticmethod
+    def _ring_push(ring: torch.Tensor, count: torch.Tensor, rows: torch.Tensor) -> None:
+        """Write ``rows (K, k)`` into the ring buffer ``ring (cap, k)`` after ``count`` rows."""
+        cap = ring.shape[0]
+        rows = rows.to(ring.dtype)[-cap:]
+        idx = (torch.arange(rows.shape[0]) + int(count)) % cap
+        ring[idx] = rows
+        count += rows.shape[0]
 
     @torch.no_grad()
     def forward(self, v: torch.Tensor, r: torch.Tensor | None = None) -> torch.Tensor:
@@ -252,15 +243,15 @@ class OutlierGate(nn.Module):
         if ref is None:
             accept = torch.ones(n, dtype=torch.bool, device=v.device)
         else:
-            med, s, r = ref
+            med, s, rng = ref
             dev = (v.to(med.dtype) - med).abs()
-            tested = r > 0
+            tested = rng > 0
             fail = ((dev > self.sigma * s) & tested).any(-1)
-            gross = ((dev > self.hard * r) & tested).any(-1)
+            gross = ((dev > self.hard * rng) & tested).any(-1)
             # far: beyond open_sigma robust sigmas (the scale floored at range / 20): not accepted
             # while the gate is open, only after `horizon` rows in a row were all rejected (a
             # stream that starts at rest, MAD 0, then moves fast must not lock itself out)
-            far = ((dev > self.open_sigma * torch.maximum(s, r / 20)) & tested).any(-1) & ~gross
+            far = ((dev > self.open_sigma * torch.maximum(s, rng / 20)) & tested).any(-1) & ~gross
             if res is not None:
                 fail = fail | self._residual_fail(res)
             if self.stuck:
@@ -287,7 +278,7 @@ class OutlierGate(nn.Module):
         self._offer(v[accept])
         if res is not None and bool(accept.any()):
             ok = accept & torch.isfinite(res).all(-1)
-            self._push_residuals(res[ok])
+            self._ring_push(self.resid, self.n_resid, res[ok])
         return accept
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
