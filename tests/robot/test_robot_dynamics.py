@@ -1,7 +1,8 @@
-"""Rigid-body dynamics of torch_aif.robot.Arm against Pinocchio, closed forms and energy balance."""
-import math
+"""Rigid-body dynamics of torch_aif.robot.Arm against Pinocchio, closed forms and energy balance.
 
-import numpy as np
+The Pinocchio comparison is ``_pinocchio_ref.compare_dynamics``; ``python bench/bench_pinocchio.py``
+prints its errors at the same states (``N_STATES``, ``SEED_STATE``, ``SEED_TAU``) and writes them
+to ``results/pinocchio/`` (the README's figures)."""
 import pytest
 import torch
 
@@ -9,27 +10,19 @@ from _robot_testlib import PLANAR_URDF, ROBOTS, random_state
 from torch_aif.robot import DEFAULT_URDF, Arm
 
 import pinocchio as pin  # test-only dependency (the [test] extra)
+from _pinocchio_ref import compare_dynamics, ee_position_error, pin_model, rel_err
+
+#: the states of the comparison: random_state(arm, (N_STATES,), seed=SEED_STATE) for (q, qd, qdd),
+#: the third output of seed SEED_TAU for the torque of forward dynamics
+N_STATES, SEED_STATE, SEED_TAU = 100, 1, 2
 
 
 def _pin_model(path, gravity=(0.0, 0.0, -9.81)):
-    with open(path) as f:
-        model = pin.buildModelFromXML(f.read())
-    model.gravity.linear = np.asarray(gravity, dtype=float)
-    return model, model.createData()
-
-
-def _to_pin_q(model, q):
-    """Our angles -> Pinocchio configuration (continuous joints are (cos, sin) there)."""
-    out = []
-    for i in range(1, model.njoints):
-        jm = model.joints[i]
-        x = q[jm.idx_v]
-        out += [math.cos(x), math.sin(x)] if jm.nq == 2 else [x]
-    return np.array(out)
+    return pin_model(path, gravity=gravity)
 
 
 def _rel(a, b):
-    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+    return rel_err(a, b)
 
 
 @pytest.mark.parametrize("name", sorted(ROBOTS))
@@ -41,31 +34,13 @@ def test_dynamics_match_pinocchio(name):
     arm = Arm.from_urdf(path, dtype=torch.float64)
     model, data = _pin_model(path)
     assert [model.names[i] for i in range(1, model.njoints)] == arm.joint_names
-    q, qd, qdd = (x.numpy() for x in random_state(arm, (100,), seed=1))
-    tau_rand = random_state(arm, (100,), seed=2)[2].numpy()
-    beta = arm.damping.numpy()
-    M_pin, tau_pin, qdd_pin = [], [], []
-    for i in range(100):
-        qp = _to_pin_q(model, q[i])
-        M = pin.crba(model, data, qp)
-        M_pin.append(np.triu(M) + np.triu(M, 1).T)
-        # Pinocchio's RNEA/ABA have no joint damping: add / subtract beta * qd ourselves
-        tau_pin.append(pin.rnea(model, data, qp, qd[i], qdd[i]) + beta * qd[i])
-        qdd_pin.append(pin.aba(model, data, qp, qd[i], tau_rand[i] - beta * qd[i]))
-    t = torch.from_numpy
-    M_ours = arm.mass_matrix(t(q)).numpy()
-    tau_ours = arm.inverse_dynamics(t(q), t(qd), t(qdd)).numpy()
-    qdd_ours = arm.forward_dynamics(t(q), t(qd), t(tau_rand)).numpy()
-    assert _rel(M_ours, np.stack(M_pin)) < 1e-6
-    assert _rel(tau_ours, np.stack(tau_pin)) < 1e-6
-    assert _rel(qdd_ours, np.stack(qdd_pin)) < 1e-6
+    q, qd, qdd = (x.numpy() for x in random_state(arm, (N_STATES,), seed=SEED_STATE))
+    tau_rand = random_state(arm, (N_STATES,), seed=SEED_TAU)[2].numpy()
+    errs = compare_dynamics(arm, model, data, q, qd, qdd, tau_rand)
+    for kind in ("M", "ID", "FD"):
+        assert errs[kind]["rel"] < 1e-6, (kind, errs)
     # and the end-effector position (FK through pytorch-kinematics)
-    fid = model.getFrameId(arm.ee_link)
-    p_pin = []
-    for i in range(10):
-        pin.framesForwardKinematics(model, data, _to_pin_q(model, q[i]))
-        p_pin.append(data.oMf[fid].translation.copy())
-    assert np.abs(arm.forward_kinematics(t(q[:10])).numpy() - np.stack(p_pin)).max() < 1e-9
+    assert ee_position_error(arm, model, data, q[:10]) < 1e-9
 
 
 def test_payload_matches_pinocchio_with_extra_link(tmp_path):

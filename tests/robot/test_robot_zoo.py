@@ -1,9 +1,7 @@
 """Real arms from example-robot-data load unedited and their reduced-chain dynamics match
 Pinocchio's reduced model (``pin.buildReducedModel`` with the same locked joints)."""
-import math
 import warnings
 
-import numpy as np
 import pytest
 import torch
 
@@ -11,6 +9,7 @@ from _robot_testlib import random_state
 from torch_aif.robot import ZOO, Arm, URDFWarning, ZooError, load_zoo_arm, zoo_names, zoo_urdf
 
 pin = pytest.importorskip("pinocchio")  # test-only dependency (the [test] extra)
+from _pinocchio_ref import PIN_RENAME, compare_dynamics, ee_position_error, pin_model  # noqa: E402
 
 
 def _load(name, **kw):
@@ -20,10 +19,6 @@ def _load(name, **kw):
         arm = load_zoo_arm(name, **kw)
     assert all(issubclass(w.category, URDFWarning) for w in rec), [str(w.message) for w in rec]
     return arm, [str(w.message) for w in rec]
-
-
-def _rel(a, b):
-    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
 
 
 # ------------------------------------------------------------------------------------- loading
@@ -105,53 +100,10 @@ def test_every_zoo_arm_loads_with_at_most_one_warning_per_kind(name, capfd):
 
 
 # ------------------------------------------------------------------ Pinocchio's reduced model
-def _renamed_links(path, rename):
-    """URDF text of ``path`` with links renamed (old -> new), references included."""
-    import xml.etree.ElementTree as ET
-    root = ET.parse(path).getroot()
-    for e in root.iter():
-        for key in ("name", "link"):
-            if e.tag in ("link", "parent", "child") and e.get(key) in rename:
-                e.set(key, rename[e.get(key)])
-    return ET.tostring(root, encoding="unicode")
-
-
-def _pin_reduced(path, locked, rename=None):
-    """Pinocchio model of ``path`` with the joints in ``locked`` (name -> value) made fixed;
-    ``rename`` (old -> new link names) for files where a joint and a link share a name, on which
-    pin.buildReducedModel stops at an ambiguous frame."""
-    full = pin.buildModelFromXML(_renamed_links(path, rename)) if rename else pin.buildModelFromUrdf(path)
-    q_ref = pin.neutral(full)
-    ids = []
-    for name, v in locked.items():
-        jid = full.getJointId(name)
-        jm = full.joints[jid]
-        if jm.nq == 2:  # continuous: (cos, sin)
-            q_ref[jm.idx_q:jm.idx_q + 2] = [math.cos(v), math.sin(v)]
-        else:
-            q_ref[jm.idx_q] = v
-        ids.append(jid)
-    model = pin.buildReducedModel(full, ids, q_ref) if ids else full
-    model.gravity.linear = np.array([0.0, 0.0, -9.81])
-    return model, model.createData()
-
-
-def _pin_q(model, arm, q):
-    """Our q (n,) in arm.joint_names order -> Pinocchio configuration (nq,)."""
-    out = np.zeros(model.nq)
-    for k, name in enumerate(arm.joint_names):
-        jm = model.joints[model.getJointId(name)]
-        out[jm.idx_q:jm.idx_q + jm.nq] = [math.cos(q[k]), math.sin(q[k])] if jm.nq == 2 else [q[k]]
-    return out
-
-
-def _perm(model, arm):
-    """idx_v of each of our joints in the Pinocchio model."""
-    return np.array([model.joints[model.getJointId(nm)].idx_v for nm in arm.joint_names])
-
-
-# so100 names a joint and a link "gripper": Pinocchio gets the link renamed
-_PIN_RENAME = {"so100": {"gripper": "gripper_link"}}
+#: the states of the comparison: random_state(arm, (N_STATES,), seed=SEED_STATE) for (q, qd, x),
+#: qdd = x for inverse dynamics, tau = TAU_SCALE * x for forward dynamics
+#: (``bench/bench_pinocchio.py`` prints the errors at the same states)
+N_STATES, SEED_STATE, TAU_SCALE = 50, 3, 10.0
 CASES = [pytest.param(name, {}, id=f"{name}-default") for name in sorted(ZOO)] + [
     pytest.param("panda", {"panda_joint7": 0.3}, id="panda-joint7"),
     pytest.param("panda", {"panda_joint4": -1.2, "panda_finger_joint1": 0.03}, id="panda-joint4-finger1"),
@@ -168,39 +120,13 @@ def test_reduced_dynamics_match_pinocchio(name, locked):
     arm, _ = _load(name, locked_joints=locked)
     for nm, v in locked.items():
         assert arm.locked_joints[nm] == v and nm not in arm.joint_names
-    rename = _PIN_RENAME.get(name, {})
-    model, data = _pin_reduced(zoo_urdf(name), arm.locked_joints, rename)
+    rename = PIN_RENAME.get(name, {})
+    model, data = pin_model(zoo_urdf(name), arm.locked_joints, rename)
     assert model.nv == arm.n_dof
-    P = _perm(model, arm)
-    q, qd, x = (t.numpy() for t in random_state(arm, (50,), seed=3))
-    tau_rand = 10.0 * x
-    beta = arm.damping.numpy()
-    M_pin, tau_pin, qdd_pin = [], [], []
-    for i in range(len(q)):
-        qp = _pin_q(model, arm, q[i])
-        v = np.zeros(model.nv)
-        v[P] = qd[i]
-        a = np.zeros(model.nv)
-        a[P] = x[i]
-        M = pin.crba(model, data, qp)
-        M = np.triu(M) + np.triu(M, 1).T
-        M_pin.append(M[np.ix_(P, P)])
-        # Pinocchio's RNEA/ABA have no joint damping: add / subtract beta * qd ourselves
-        tau_pin.append(pin.rnea(model, data, qp, v, a)[P] + beta * qd[i])
-        u = np.zeros(model.nv)
-        u[P] = tau_rand[i] - beta * qd[i]
-        qdd_pin.append(pin.aba(model, data, qp, v, u)[P])
-    t = torch.from_numpy
-    errs = (_rel(arm.mass_matrix(t(q)).numpy(), np.stack(M_pin)),
-            _rel(arm.inverse_dynamics(t(q), t(qd), t(x)).numpy(), np.stack(tau_pin)),
-            _rel(arm.forward_dynamics(t(q), t(qd), t(tau_rand)).numpy(), np.stack(qdd_pin)))
-    print(f"\n{name} locked={arm.locked_joints}: max rel err M {errs[0]:.2e}, "
-          f"ID {errs[1]:.2e}, FD {errs[2]:.2e}")
-    assert max(errs) <= 1e-9, errs
+    q, qd, x = (t.numpy() for t in random_state(arm, (N_STATES,), seed=SEED_STATE))
+    errs = compare_dynamics(arm, model, data, q, qd, x, TAU_SCALE * x)
+    print(f"\n{name} locked={arm.locked_joints}: max rel err M {errs['M']['rel']:.2e}, "
+          f"ID {errs['ID']['rel']:.2e}, FD {errs['FD']['rel']:.2e}")
+    assert max(e["rel"] for e in errs.values()) <= 1e-9, errs
     # end-effector position against Pinocchio's frame placement
-    fid = model.getFrameId(rename.get(arm.ee_link, arm.ee_link), pin.FrameType.BODY)
-    p_pin = []
-    for i in range(10):
-        pin.framesForwardKinematics(model, data, _pin_q(model, arm, q[i]))
-        p_pin.append(data.oMf[fid].translation.copy())
-    assert np.abs(arm.forward_kinematics(t(q[:10])).numpy() - np.stack(p_pin)).max() < 1e-9
+    assert ee_position_error(arm, model, data, q[:10], rename) < 1e-9
