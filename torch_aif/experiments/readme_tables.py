@@ -19,6 +19,9 @@ stay there, labelled so in the README. Blocks built from folders rather than nam
 ``results/any_robot/<robot>/paper_<kind>.json``; ``paper_head``: every
 ``results/paper_head/paper_<kind>.json``) pick up new results without a code change.
 
+The benches' printed tables that the README shows are kept as text under ``results/bench/``
+(``python bench/bench_faults.py > results/bench/faults_gate_on.md``, ...) and read from there.
+
 Numbers are formatted as the README writes them (:func:`sig`: two significant digits, plain
 between 0.01 and 100, ``1.3e-4`` outside; :func:`pct` for fractions shown in percent).
 A missing results file is a one-line error naming the file (:class:`MissingResult`).
@@ -107,6 +110,21 @@ class Results:
     def csv(self, rel: str) -> list[dict]:
         with open(self.path(rel), newline="") as fh:
             return [{k: _value(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+
+    def md_table(self, rel: str, first: str) -> list[dict]:
+        """The rows (cell strings by header) of the first markdown table in ``rel`` whose first
+        header cell is ``first`` (a bench's printed table, kept as a text file)."""
+        lines = self.path(rel).read_text().splitlines()
+        for i, line in enumerate(lines):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if line.startswith("|") and cells[0] == first:
+                rows = []
+                for row in lines[i + 2:]:
+                    if not row.startswith("|"):
+                        break
+                    rows.append(dict(zip(cells, (c.strip() for c in row.strip().strip("|").split("|")))))
+                return rows
+        raise MissingResult(f"no table with a first column {first!r} in {self._name(rel)}")
 
     def glob(self, pattern: str) -> list[str]:
         """Relative paths of the files matching ``pattern`` under ``root``, sorted."""
@@ -339,6 +357,81 @@ def block_robust(res: Results) -> str:
     return markdown(["run", "online learning of `h`", "joint goals within 0.01 rad", "max final error (rad)"], rows)
 
 
+#: the adaptation runs kept as files: (run, file under results/)
+ADAPT_ROBUST_ROWS = [
+    ("mlp, 0.5 kg, seed 0, outlier gate on (default)", "robust/default/adapt_mlp_gate"),
+    ("mlp, 0.5 kg, seed 0, gate off (`+h.gate.enabled=false`)", "robust/default/adapt_mlp_nogate"),
+    ("mlp, 0.5 kg, seed 0, gate on, goal's integral action on (`agent.goal_ki=1`)",
+     "robust/default/adapt_mlp_gate_goal_ki1"),
+]
+ADAPT_NOISY_ROWS = [
+    ("mlp, noisy sensors, smoothed online targets", "noisy_online/default/adapt_noisy_mlp_sm"),
+    ("mlp, noisy sensors, central-difference online targets", "noisy_online/default/adapt_noisy_mlp_fd"),
+]
+
+
+def _adapt_table(res: Results, rows: list[tuple[str, str]]) -> str:
+    """``adapt`` runs: recovery of the prequential ``h`` error, goals before / after the payload."""
+    body = []
+    for label, f in rows:
+        a = res.json(f"{f}.json")
+        t0, times = a["attach_at_s"], a["goal_times"]
+        nb, na = sum(t <= t0 for t in times), sum(t > t0 for t in times)
+        kb, ka = round(a["reach_success_before"] * nb), round(a["reach_success_after"] * na)
+        changes = ", ".join(f"{sig(t, 3)} s" for t in a["changes_detected_at_s"]) or "-"
+        rec = f"{a['recovery_time_s']:.2f} s" if a.get("recovered") else "never"
+        body.append([label, sig(a["h_err_pre"]), rec, f"{kb}/{nb}, {ka}/{na}", changes,
+                     f"{sig(a['h_err_peak_after'])} / {sig(a['h_err_final'])}"])
+    return markdown(["run", "pre-payload recent `h` nMSE", "back within 1.5x after",
+                     "goals within 0.01 rad before / after", "changes declared at",
+                     "`h` nMSE peak after / final"], body)
+
+
+def block_adapt_robust(res: Results) -> str:
+    """Adaptation with and without the outlier gate: :data:`ADAPT_ROBUST_ROWS`."""
+    return _adapt_table(res, ADAPT_ROBUST_ROWS)
+
+
+def block_adapt_noisy(res: Results) -> str:
+    """Adaptation with noisy sensors: :data:`ADAPT_NOISY_ROWS`."""
+    return _adapt_table(res, ADAPT_NOISY_ROWS)
+
+
+def _ratio(r: float) -> str:
+    """A ratio to the clean stream as the README writes it: 0.99, 5.2, 52, 41,595."""
+    return f"{r:.2f}" if r < 2 else sig(r) if r < 100 else f"{r:,.0f}"
+
+
+def block_faults(res: Results) -> str:
+    """Fault injection (``python bench/bench_faults.py [--no-gate]``, printed tables kept as
+    ``results/bench/faults_gate_on.md`` / ``faults_gate_off.md``)."""
+    on = res.md_table("bench/faults_gate_on.md", "predictor")
+    off = {(r["predictor"], r["stream"]): r for r in res.md_table("bench/faults_gate_off.md", "predictor")}
+
+    def nmse(r):
+        if r is None:
+            return "-"
+        if r["finite"] != "True":
+            return "non-finite"
+        v = sig(float(r["nMSE"]), 3)
+        return v if r["stream"] == "clean" else f"{v} ({_ratio(float(r['ratio to clean']))})"
+
+    rows = [[r["predictor"], r["stream"], nmse(r), f"{r['gated']} / {r['injected']}",
+             nmse(off.get((r["predictor"], r["stream"])))] for r in on]
+    return markdown(["predictor", "fault", "gate on: nMSE (x clean)", "gated / injected",
+                     "gate off: nMSE (x clean)"], rows)
+
+
+def block_learning(res: Results) -> str:
+    """Learned models on a held-out trajectory (``python bench/bench_learning.py``; its output
+    kept as ``results/bench/bench_learning.log``): the printed table, cells as printed."""
+    rows = res.md_table("bench/bench_learning.log", "predictor")
+    keys = ["predictor", "model", "nMSE @ 1000", "nMSE @ 5000", "nMSE @ 20000", "update [ms/sample]",
+            "forward+Jacobian, batch 1 [ms]"]
+    return markdown(["predictor", "model", "nMSE @ 1k", "@ 5k", "@ 20k", "update [ms/sample]",
+                     "forward+Jacobian, batch 1 [ms]"], [[r[k] for k in keys] for r in rows])
+
+
 def block_pinocchio(res: Results) -> str:
     """Dynamics vs Pinocchio (``python bench/bench_pinocchio.py``): ``results/pinocchio/errors.json``."""
     d = res.json("pinocchio/errors.json")
@@ -358,6 +451,10 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "noisy_online": block_noisy_online,
     "noisy": block_noisy,
     "robust": block_robust,
+    "adapt_robust": block_adapt_robust,
+    "adapt_noisy": block_adapt_noisy,
+    "faults": block_faults,
+    "learning": block_learning,
     "pinocchio": block_pinocchio,
 }
 
