@@ -181,7 +181,7 @@ def error_range(reach: dict) -> str:
 
 
 # ----------------------------------------------------------------------------------- blocks
-ROBOT_LABELS = {"default": "default arm", "arm3dof": "3-DOF skew arm", "ur5": "UR5", "panda": "Panda"}
+ROBOT_LABELS = {"default": "default arm", "arm3dof": "3-DOF skew arm", "ur5": "UR5", "panda": "Panda, fingers locked"}
 
 
 def _paper_columns(res: Results, stems: list[tuple[str, str]]) -> str:
