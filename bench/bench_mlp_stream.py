@@ -44,6 +44,9 @@ ROWS = {
                      new_fraction=0.25, max_grad_norm=0.0),
     # the rule with twice the replay ratio (2x the steps of "new")
     "ratio32": dict(replay_ratio=32.0),
+    # the class defaults with the rigid-body structure (MLPPredictor docstring; all joints revolute
+    # on the bench's arms)
+    "rigid_body": dict(structure="rigid_body"),
 }
 
 

@@ -182,6 +182,8 @@ def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: in
     opts = dict(pcfg.options)
     if pcfg.kind == "mlp" and "seed" not in opts:
         opts["seed"] = int(seed) + (0 if which == "g_v" else 1)
+    if pcfg.kind == "mlp" and opts.get("structure") == "rigid_body" and "revolute" not in opts:
+        opts["revolute"] = [bool(r) for r in arm.is_revolute.detach().cpu().tolist()]   # the URDF's joint types
     if "hidden" in opts and isinstance(opts["hidden"], (list, tuple)):
         opts["hidden"] = tuple(int(x) for x in opts["hidden"])
     try:

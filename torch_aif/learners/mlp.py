@@ -39,6 +39,28 @@ Continual training (one call of ``update(x, y)`` with ``N`` new samples):
    ``rollbacks: 1``. The new samples stay in the replay buffer (the base class already rejects
    non-finite rows, so a finite outlier is what can be left; clipping bounds its pull).
 
+Rigid-body structure (opt-in, ``structure="rigid_body"``, for ``h``: ``x = (a, q, qd)`` with
+``n`` joints each, ``y = qdd``): every rigid-body arm with viscous joint damping obeys
+
+    qdd = M(q)^-1 (a - C(q, qd) qd - G(q) - beta qd)
+        = A(q) a + sum_{j<=k} Gamma_jk(q) qd_j qd_k + D(q) qd + b(q),
+
+affine in the torque, quadratic in the velocities, with coefficients that depend on ``q`` only
+(and, for a revolute joint, on ``q`` only through ``sin q, cos q``). The network then maps
+``phi(q) = [sin q_r, cos q_r, norm(q_p)]`` (``r`` revolute, ``p`` prismatic joints; option
+``revolute``) to the coefficient matrix ``O(q) (n, K)`` and
+
+    norm_y(y) = O(q) beta(x),   beta = [norm(a) (n), vech(norm(qd) norm(qd)^T) (n(n+1)/2), norm(qd) (n), 1],
+    K = 2n + n(n+1)/2 + 1,
+
+which holds in normalised units too (a normaliser is affine per coordinate). The network's input
+is ``n``-dimensional (plus one per revolute joint) instead of ``3n``, the prediction is exactly
+linear in the torque (so ``dh/da = A(q)`` is what the agent's action descends), and the
+periodic encoding fits joint ranges wider than one turn. Measured (offline fits, 6000 Adam steps
+of 256 rows, 32 arms x 10 s of ``learn`` exploration, held-out nMSE of ``h`` on another seed's
+trajectory): 3-DOF skew arm plain 2.9e-2, rigid_body 3.0e-3; UR5 plain 0.51, rigid_body 0.58
+(6 joints over +-2 pi: 32k samples are too few for either, see the README).
+
 Readout adaptation (opt-in, :meth:`MLPPredictor.enable_readout_adaptation`, for learning
 while acting, e.g. after a payload change): the hidden layers are frozen and each ``update``
 refits only the last linear layer ``theta = [W | b] (d_out, H + 1)`` on the features
@@ -68,6 +90,7 @@ from .base import Predictor, RunningNormalizer
 from .replay import ReplayBuffer
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "softplus": nn.Softplus}
+STRUCTURES = ("plain", "rigid_body")
 
 #: defaults of the replay-ratio rule (class docstring: how they were chosen, what they reach)
 DEFAULT_LR = 1e-2
@@ -105,6 +128,10 @@ class MLPPredictor(Predictor):
             on the bench stream below the norms are ~0.3 (median) and < 0.61 after the first 500
             samples, so it only acts on the first steps and on outliers; 0 = off).
         seed: seeds the weight init and the buffer's sampler.
+        structure: ``"plain"`` (default: ``y = f(x)``) or ``"rigid_body"`` (module doc; needs
+            ``in_features = 3 * out_features``).
+        revolute: for ``"rigid_body"``, one bool per joint (default all revolute): which joint
+            angles are encoded as ``sin, cos``. The experiments pass the URDF's joint types.
 
     Defaults (issue 13, ``python bench/bench_mlp_stream.py``: an arm they were not tuned on, the
     3-DOF skew arm of ``tests/assets``, its ``learn`` exploration stream of 8 arms, 20k ``h``
@@ -131,8 +158,22 @@ class MLPPredictor(Predictor):
                  replay_ratio: float = DEFAULT_REPLAY_RATIO, batch_size: int = DEFAULT_BATCH_SIZE,
                  new_fraction: float = DEFAULT_NEW_FRACTION, buffer_capacity: int = 20000,
                  buffer_policy: str = "fifo", warmup: int = 2000, weight_decay: float = 0.0,
-                 max_grad_norm: float = DEFAULT_MAX_GRAD_NORM, seed: int = 0):
+                 max_grad_norm: float = DEFAULT_MAX_GRAD_NORM, seed: int = 0,
+                 structure: str = "plain", revolute=None):
         super().__init__(in_features, out_features)
+        if structure not in STRUCTURES:
+            raise ValueError(f"MLPPredictor: unknown structure {structure!r}; valid: {', '.join(STRUCTURES)}")
+        n = out_features
+        if structure == "rigid_body":
+            if in_features != 3 * n:
+                raise ValueError(f"MLPPredictor: structure='rigid_body' is for h, (a, q, qd) (3n) -> qdd (n); "
+                                 f"got in_features={in_features}, out_features={out_features}")
+            revolute = [True] * n if revolute is None else [bool(r) for r in revolute]
+            if len(revolute) != n:
+                raise ValueError(f"MLPPredictor: revolute must have one entry per joint ({n}), got {len(revolute)}")
+        elif revolute is not None:
+            raise ValueError("MLPPredictor: revolute is an option of structure='rigid_body'")
+        self.structure = structure
         if activation not in _ACTIVATIONS:
             raise ValueError(f"MLPPredictor: unknown activation {activation!r}; valid: "
                              f"{', '.join(_ACTIVATIONS)} (ReLU is excluded: no useful 2nd derivative)")
@@ -171,11 +212,19 @@ class MLPPredictor(Predictor):
         self.weight_decay = float(weight_decay)
 
         gen = torch.Generator().manual_seed(int(seed))
-        layers, d = [], in_features
+        d_net_in, d_net_out = in_features, out_features
+        if structure == "rigid_body":
+            rev = torch.tensor(revolute, dtype=torch.bool)
+            self.register_buffer("rb_revolute", rev)
+            self.register_buffer("rb_iu", torch.triu_indices(n, n), persistent=False)
+            self._rb_k = 2 * n + n * (n + 1) // 2 + 1
+            d_net_in, d_net_out = n + int(rev.sum()), n * self._rb_k
+            self._rb_all_rev = bool(rev.all())
+        layers, d = [], d_net_in
         for h in hidden:
             layers += [nn.Linear(d, h), _ACTIVATIONS[activation]()]
             d = h
-        layers.append(nn.Linear(d, out_features))
+        layers.append(nn.Linear(d, d_net_out))
         self.net = nn.Sequential(*layers)
         self._lins = [m for m in self.net if isinstance(m, nn.Linear)]  # same objects after .to()
         with torch.no_grad():  # seeded init (same scheme as nn.Linear's default, but reproducible)
@@ -247,6 +296,9 @@ class MLPPredictor(Predictor):
         """
         if isinstance(window, bool) or not isinstance(window, int) or window < 0:
             raise ValueError(f"MLPPredictor: readout window must be an int >= 0, got {window!r}")
+        if window > 0 and self.structure != "plain":
+            raise ValueError(f"MLPPredictor: readout adaptation needs structure='plain' (this h has "
+                             f"structure={self.structure!r})")
         if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge > 0):
             raise ValueError(f"MLPPredictor: readout ridge must be a positive number, got {ridge!r}")
         self._register_readout(int(window))
@@ -287,7 +339,30 @@ class MLPPredictor(Predictor):
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x (N, d_in) -> y (N, d_out)``; smooth, so differentiable to any order."""
-        return self.norm_y.denormalize(self.net(self.norm_x.normalize(x)))
+        xn = self.norm_x.normalize(x)
+        if self.structure == "plain":
+            return self.norm_y.denormalize(self.net(xn))
+        phi, beta = self._rb_inputs(xn)
+        return self.norm_y.denormalize(self._rb_contract(self.net(phi), beta))
+
+    def _rb_inputs(self, xn: torch.Tensor):
+        """Rigid-body structure (module doc): ``xn (N, 3n)`` normalised ``(a, q, qd)`` ->
+        ``phi (N, n + n_revolute)``, the network's input, and ``beta (N, K)``, the basis."""
+        n = self.out_features
+        an, qn, qdn = xn[:, :n], xn[:, n:2 * n], xn[:, 2 * n:]
+        q = qn * self.norm_x.std[n:2 * n] + self.norm_x.mean[n:2 * n]      # raw angles for sin/cos
+        if self._rb_all_rev:
+            phi = torch.cat([torch.sin(q), torch.cos(q)], -1)
+        else:
+            r = self.rb_revolute
+            phi = torch.cat([torch.sin(q[:, r]), torch.cos(q[:, r]), qn[:, ~r]], -1)
+        qq = (qdn[:, :, None] * qdn[:, None, :])[:, self.rb_iu[0], self.rb_iu[1]]
+        beta = torch.cat([an, qq, qdn, torch.ones_like(an[:, :1])], -1)
+        return phi, beta
+
+    def _rb_contract(self, o: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+        """``o (N, n K)`` coefficients, ``beta (N, K)`` -> ``norm_y(y) = O beta (N, n)``."""
+        return (o.unflatten(-1, (self.out_features, self._rb_k)) * beta[:, None, :]).sum(-1)
 
     # ------------------------------------------------------------------ training
     def _optimizer(self) -> torch.optim.Optimizer:
@@ -364,7 +439,11 @@ class MLPPredictor(Predictor):
         lins = self._lins
         act = self.activation
         inputs, saved = [], []
-        h = xb
+        beta = None
+        if self.structure == "plain":
+            h = xb
+        else:
+            h, beta = self._rb_inputs(xb)
         for j, lin in enumerate(lins):
             inputs.append(h)
             z = torch.addmm(lin.bias, h, lin.weight.t())
@@ -380,9 +459,11 @@ class MLPPredictor(Predictor):
             else:  # softplus (beta 1): derivative sigmoid(z)
                 h = nn.functional.softplus(z)
                 saved.append(torch.sigmoid(z))
-        r = h - yb
+        r = (h if beta is None else self._rb_contract(h, beta)) - yb
         loss = (r * r).mean()
         g = r * (2.0 / r.numel())
+        if beta is not None:      # d(O beta)/dO: the outer product of the output gradient and beta
+            g = (g[:, :, None] * beta[:, None, :]).flatten(1)
         for j in range(len(lins) - 1, -1, -1):
             lin = lins[j]
             lin.weight.grad = g.t() @ inputs[j]
@@ -487,4 +568,4 @@ class MLPPredictor(Predictor):
         return (f"{super().extra_repr()}, hidden={self.hidden}, activation={self.activation!r}, "
                 f"lr={self.lr}, steps_per_update={self.steps_per_update}, replay_ratio={self.replay_ratio}, "
                 f"batch_size={self.batch_size}, max_grad_norm={self.max_grad_norm}, "
-                f"new_fraction={self.new_fraction}, warmup={self.warmup}")
+                f"new_fraction={self.new_fraction}, warmup={self.warmup}, structure={self.structure!r}")
