@@ -486,3 +486,30 @@ def test_redundant_image_goal_with_rest_posture_matches_eager():
             ag.set_goal(v_star=torch.tensor([0.3, -0.2], dtype=torch.float64), rest=rest)
         _one_thread(_steps_match, eager, fast, obs)
     assert len(fast._graphs) == 2          # (3,) and (2, 3) rest layouts; not one per value
+
+
+def test_inductor_entry_points_detect_another_signature(monkeypatch):
+    import torch._inductor.compile_fx as cfx
+    from torch_aif.inference.fast import _inductor_entry_points
+    gm = torch.fx.symbolic_trace(nn.Linear(2, 2))
+    assert _inductor_entry_points(gm, [torch.zeros(1, 2)], {})[0] is cfx.compile_fx   # torch 2.13
+    monkeypatch.setattr(cfx, "compile_fx", lambda model: model)
+    with pytest.raises(TypeError):
+        _inductor_entry_points(gm, [torch.zeros(1, 2)], {})
+
+
+@pytest.mark.slow
+def test_public_fallback_when_inductor_internals_differ(monkeypatch):
+    """Inductor's entry points missing or with another signature (as in another torch): the step
+    is compiled by the public ``torch.compile`` instead, with a warning, and the numbers agree."""
+    from torch_aif.inference import fast as fast_mod
+
+    def internals_differ(*args):
+        raise ImportError("cannot import name 'compile_fx_inner' from 'torch._inductor.compile_fx'")
+    monkeypatch.setattr(fast_mod, "_inductor_entry_points", internals_differ)
+    with pytest.warns(RuntimeWarning, match="Inductor internals differ.*public torch.compile"):
+        eager, fast, rows, _ = _one_thread(_run_pair, torch.float64, (2,),
+                                           AgentConfig(torque_limit=[2.0, 2.0], n_iter=2))
+    assert len(fast._graphs) >= 1 and all(e.raw is None for e in fast._graphs.values())
+    _assert_rows_close(rows, rtol=1e-9, atol=1e-10)
+    assert rows[-1][0].abs().max() > 1e-3

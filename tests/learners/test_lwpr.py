@@ -391,3 +391,23 @@ def test_float32_learns_like_float64():
     torch.testing.assert_close(out[torch.float32][1], out[torch.float64][1], rtol=0, atol=1e-4)
     mse = float(((out[torch.float32][1] - out[torch.float32][2]) ** 2).mean())
     assert mse < 1e-3
+
+
+def test_prediction_without_the_functorch_internal_falls_back_with_the_same_numbers(monkeypatch):
+    """``torch._C._functorch.maybe_current_level`` missing (another torch): a warning, the
+    prediction cache is rebuilt every call, and predictions equal the cached path's."""
+    from torch_aif.learners import lwpr as lwpr_mod
+    from torch_aif.learners import make_predictor
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(300, 2, generator=g, dtype=torch.float64) * 2 - 1
+    y = torch.sin(3 * x[:, :1]) * x[:, 1:]
+    p = make_predictor("lwpr", 2, 1).double()
+    p.update(x, y)
+    ref = p(x[:20])
+    monkeypatch.delattr(torch._C._functorch, "maybe_current_level")
+    monkeypatch.setattr(lwpr_mod, "_WARNED_FUNCTORCH", [False])
+    p._pred = None
+    with pytest.warns(RuntimeWarning, match="maybe_current_level is missing"):
+        got = p(x[:20])
+    torch.testing.assert_close(got, ref, rtol=0, atol=0)
+    assert p._pred is None      # nothing cached

@@ -66,8 +66,10 @@ from __future__ import annotations
 import contextlib
 import copy
 import functools
+import inspect
 import threading
 import types
+import warnings
 from collections.abc import Mapping
 from typing import Optional
 
@@ -323,6 +325,33 @@ def _fresh_outputs(call, example: list) -> bool:
     return not (a & inputs or b & inputs or a & b)
 
 
+def _inductor_entry_points(gm, example: list, options: dict):
+    """``(compile_fx, compile_fx_inner, functorch_config_patch)`` of torch 2.13's Inductor, checked
+    to accept the call :meth:`TracedStep._compile` makes; raises ImportError / AttributeError /
+    TypeError where another torch differs."""
+    from torch._inductor.compile_fx import compile_fx, compile_fx_inner
+    patch = torch._functorch.config.patch
+    inspect.signature(compile_fx).bind(gm, example, inner_compile=compile_fx_inner, config_patches=options)
+    return compile_fx, compile_fx_inner, patch
+
+
+def _public_compile(gm, example: list, reason: BaseException):
+    """The traced step compiled by the public ``torch.compile`` (Inductor backend, its default
+    options): the fallback of :meth:`TracedStep._compile` when Inductor's internals differ.
+
+    Returns ``(fn, None)``. Dynamo guards every call (~tens of us more per step at batch 1) and
+    the options of :data:`TRACED_INDUCTOR_OPTIONS` are not applied (they are internal settings).
+    """
+    warnings.warn(f"FastAgent: torch {torch.__version__}'s Inductor internals differ from the tested "
+                  f"2.13 ({type(reason).__name__}: {str(reason).splitlines()[0][:200] if str(reason) else ''}); "
+                  f"compiling the traced step with the public torch.compile instead (same numbers, "
+                  f"slower calls)", RuntimeWarning, stacklevel=4)
+    fn = torch.compile(gm, backend="inductor", fullgraph=True, dynamic=False)
+    with torch.no_grad():
+        fn(*example)      # compile now, not at the first step
+    return fn, None
+
+
 class TracedStep:
     """The agent step for one static key: ``make_fx`` to ATen, then ``torch._inductor.compile``.
 
@@ -406,8 +435,16 @@ class TracedStep:
 
     @staticmethod
     def _compile(gm, example: list, options: dict):
-        """``(wrapped, raw)``: Inductor's compile of ``gm`` and its unwrapped callable (or ``None``)."""
-        from torch._inductor.compile_fx import compile_fx, compile_fx_inner
+        """``(wrapped, raw)``: Inductor's compile of ``gm`` and its unwrapped callable (or ``None``).
+
+        Uses Inductor's own entry points (``torch._inductor.compile_fx``, torch 2.13). Where they
+        are missing or have another signature (another torch), falls back to the public
+        :func:`_public_compile` with a warning: same graph, same numbers, slower calls.
+        """
+        try:
+            compile_fx, compile_fx_inner, patch = _inductor_entry_points(gm, example, options)
+        except (ImportError, AttributeError, TypeError) as e:
+            return _public_compile(gm, example, e)
         compiled = []
 
         def inner_compile(graph, example_inputs, **kwargs):
@@ -418,7 +455,7 @@ class TracedStep:
         # AOT autograd's own cache would skip inner_compile (Inductor's FX graph cache still
         # serves the compiled code)
         with _COMPILE_LOCK, torch.no_grad(), _cpu_cpp_wrapper_matching(options), \
-                torch._functorch.config.patch(enable_autograd_cache=False):
+                patch(enable_autograd_cache=False):
             fn = compile_fx(gm, example, inner_compile=inner_compile, config_patches=options)
         return fn, TracedStep._raw_callable(fn, compiled, example)
 

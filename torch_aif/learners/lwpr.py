@@ -58,7 +58,9 @@ defaults, which give ``init_D`` 25 and 2.8 there).
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Optional, Sequence, Union
+
 
 import torch
 
@@ -79,6 +81,25 @@ def _as_vector(value, n: int, name: str) -> torch.Tensor:
         raise ValueError(f"LWPRPredictor: {name} must be finite, got {t.tolist()}")
     return t
 
+
+
+_WARNED_FUNCTORCH = [False]
+
+
+def _inside_functorch_transform() -> bool:
+    """True inside a ``torch.func`` transform (``torch._C._functorch.maybe_current_level()``,
+    torch 2.13). Where that internal is missing (another torch) the answer is a conservative
+    True, with one warning: the prediction cache is then rebuilt on every call (same numbers,
+    slower)."""
+    try:
+        return torch._C._functorch.maybe_current_level() is not None
+    except AttributeError:
+        if not _WARNED_FUNCTORCH[0]:
+            _WARNED_FUNCTORCH[0] = True
+            warnings.warn("LWPRPredictor: torch._C._functorch.maybe_current_level is missing in torch "
+                          f"{torch.__version__}; the prediction cache is rebuilt on every call "
+                          "(same numbers, slower)", RuntimeWarning, stacklevel=3)
+        return True
 
 class LWPRPredictor(Predictor):
     """LWPR: incremental locally weighted PLS regression, ``x (..., d_in) -> y (..., d_out)``.
@@ -360,7 +381,7 @@ class LWPRPredictor(Predictor):
         """
         if self._pred is not None:
             return self._pred
-        if torch._C._functorch.maybe_current_level() is not None:
+        if _inside_functorch_transform():
             return self._build_prediction_cache()
         with torch.no_grad():
             self._pred = self._build_prediction_cache()
