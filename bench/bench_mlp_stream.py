@@ -13,6 +13,7 @@ at ``torch.set_num_threads(--threads)`` (1 by default).
 
     python bench/bench_mlp_stream.py                      # old vs new defaults (+ ratio 32), 20k samples
     python bench/bench_mlp_stream.py --rows new --samples 5000
+    python bench/bench_mlp_stream.py --rows new,rigid_body --robot ur5   # a zoo robot
 
 The stream is cached in ``--cache`` (runs/ is git-ignored).
 """
@@ -47,16 +48,18 @@ ROWS = {
     # the class defaults with the rigid-body structure (MLPPredictor docstring; all joints revolute
     # on the bench's arms)
     "rigid_body": dict(structure="rigid_body"),
+    "rigid_body_ratio32": dict(structure="rigid_body", replay_ratio=32.0),
 }
 
 
-def make_stream(urdf: str, n_samples: int, arms: int, heldout: float, seed: int = 0):
-    """``x (N, 3n), y (N, n)`` of the h stream in time order, and the held-out ``x_h, y_h``."""
+def make_stream(urdf: str, n_samples: int, arms: int, heldout: float, seed: int = 0, robot: str = ""):
+    """``x (N, 3n), y (N, n)`` of the h stream in time order, and the held-out ``x_h, y_h``
+    (``robot``: a ``configs/robot`` choice such as ``ur5``, used instead of ``urdf``)."""
     from torch_aif.experiments.build import build_arm, build_oscillator, build_sim, torch_dtype
     from torch_aif.experiments.config import compose
     from torch_aif.experiments.learn import StreamState, make_heldout, stream_sample
 
-    cfg = compose("learn", [f"robot.urdf={urdf}", f"learn.batch={arms}", f"seed={seed}",
+    cfg = compose("learn", [f"robot={robot}" if robot else f"robot.urdf={urdf}", f"learn.batch={arms}", f"seed={seed}",
                             f"learn.heldout_duration={heldout}"])
     s = cfg.learn
     dtype = torch_dtype(cfg.dtype)
@@ -113,6 +116,7 @@ def run_row(opts: dict, x, y, xe, ye, chunk: int, checkpoints, dtype, seed: int 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--urdf", default="tests/assets/arm3dof_skew.urdf")
+    ap.add_argument("--robot", default="", help="a configs/robot choice (e.g. ur5, panda) instead of --urdf")
     ap.add_argument("--samples", default="5000,10000,20000", help="checkpoints (streamed samples)")
     ap.add_argument("--chunk", type=int, default=10, help="samples per update call")
     ap.add_argument("--arms", type=int, default=8, help="arms exploring in parallel")
@@ -127,13 +131,13 @@ def main(argv=None):
     checkpoints = sorted(int(s) for s in args.samples.split(","))
     dtype = getattr(torch, args.dtype)
 
-    name = Path(args.urdf).stem
+    name = args.robot or Path(args.urdf).stem
     cache = args.cache.format(name=name, arms=args.arms) if args.cache else ""
-    key = dict(urdf=args.urdf, arms=args.arms, heldout=args.heldout, version=1)
+    key = dict(urdf=args.robot or args.urdf, arms=args.arms, heldout=args.heldout, version=1)
     d = torch.load(cache) if cache and os.path.exists(cache) else None
     if d is None or d["key"] != key or d["x"].shape[0] < checkpoints[-1]:
         t0 = time.perf_counter()
-        x, y, xe, ye, info = make_stream(args.urdf, checkpoints[-1], args.arms, args.heldout)
+        x, y, xe, ye, info = make_stream(args.urdf, checkpoints[-1], args.arms, args.heldout, robot=args.robot)
         d = dict(key=key, x=x, y=y, xe=xe, ye=ye, info=info)
         print(f"[data] {name}: {x.shape[0]} h samples ({args.arms} arms x {info['sim_time']:.1f} s), "
               f"held-out {xe.shape[0]} points, in {time.perf_counter() - t0:.0f} s")

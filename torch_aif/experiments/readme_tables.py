@@ -224,7 +224,8 @@ def block_paper_head(res: Results) -> str:
 #: notes on kept runs that their metrics do not say (the code they ran at)
 PAPER_NOTES = {"any_robot/default/paper_mlp": "before the goal's integral action",
                "any_robot/arm3dof/paper_mlp": "before the goal's integral action",
-               "any_robot/arm3dof/paper_gp": "with the goal's integral action"}
+               "any_robot/arm3dof/paper_gp": "with the goal's integral action",
+               "any_robot/arm3dof/paper_mlprb": "mlp with `+h.options.structure=rigid_body`, with the goal's integral action"}
 
 
 def block_any_robot_learned(res: Results) -> str:
@@ -432,6 +433,19 @@ def block_learning(res: Results) -> str:
                      "forward+Jacobian, batch 1 [ms]"], [[r[k] for k in keys] for r in rows])
 
 
+def block_mlp_structure(res: Results) -> str:
+    """The MLP on unseen arms' ``h`` streams, plain vs rigid-body structure
+    (``python bench/bench_mlp_stream.py --rows new,rigid_body,rigid_body_ratio32 [--robot ur5]``,
+    printed output kept as ``results/bench/mlp_stream_<arm>.txt``): cells as printed."""
+    rows = []
+    for arm, label in (("arm3dof_skew", "3-DOF skew arm"), ("ur5", "UR5")):
+        for r in res.md_table(f"bench/mlp_stream_{arm}.txt", "options"):
+            rows.append([label, r["options"], r["h nMSE @ 5000"], r["h nMSE @ 10000"], r["h nMSE @ 20000"],
+                         r["update throughput [samples/s], wall / CPU time"], r["Adam steps"]])
+    return markdown(["arm", "options", "h nMSE @ 5k", "@ 10k", "@ 20k",
+                     "update throughput [samples/s], wall / CPU", "Adam steps"], rows)
+
+
 def block_pinocchio(res: Results) -> str:
     """Dynamics vs Pinocchio (``python bench/bench_pinocchio.py``): ``results/pinocchio/errors.json``."""
     d = res.json("pinocchio/errors.json")
@@ -455,6 +469,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "adapt_noisy": block_adapt_noisy,
     "faults": block_faults,
     "learning": block_learning,
+    "mlp_structure": block_mlp_structure,
     "pinocchio": block_pinocchio,
 }
 

@@ -61,7 +61,6 @@ import math
 import warnings
 from typing import Optional, Sequence, Union
 
-
 import torch
 
 from .base import Predictor

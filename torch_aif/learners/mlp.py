@@ -56,10 +56,10 @@ affine in the torque, quadratic in the velocities, with coefficients that depend
 which holds in normalised units too (a normaliser is affine per coordinate). The network's input
 is ``n``-dimensional (plus one per revolute joint) instead of ``3n``, the prediction is exactly
 linear in the torque (so ``dh/da = A(q)`` is what the agent's action descends), and the
-periodic encoding fits joint ranges wider than one turn. Measured (offline fits, 6000 Adam steps
-of 256 rows, 32 arms x 10 s of ``learn`` exploration, held-out nMSE of ``h`` on another seed's
-trajectory): 3-DOF skew arm plain 2.9e-2, rigid_body 3.0e-3; UR5 plain 0.51, rigid_body 0.58
-(6 joints over +-2 pi: 32k samples are too few for either, see the README).
+periodic encoding fits joint ranges wider than one turn. Measured (``python
+bench/bench_mlp_stream.py --rows new,rigid_body``, 20k samples of an unseen arm's exploration in
+chunks of 10, the class defaults otherwise): 3-DOF skew arm ``h`` nMSE 3.7e-2 plain, 1.8e-2
+rigid_body, same throughput; UR5 0.77 / 0.64 (too little data for six joints over +-2 pi).
 
 Readout adaptation (opt-in, :meth:`MLPPredictor.enable_readout_adaptation`, for learning
 while acting, e.g. after a payload change): the hidden layers are frozen and each ``update``
