@@ -225,7 +225,8 @@ def block_paper_head(res: Results) -> str:
 PAPER_NOTES = {"any_robot/default/paper_mlp": "before the goal's integral action",
                "any_robot/arm3dof/paper_mlp": "before the goal's integral action",
                "any_robot/arm3dof/paper_gp": "with the goal's integral action",
-               "any_robot/arm3dof/paper_mlprb": "mlp with `+h.options.structure=rigid_body`, with the goal's integral action"}
+               "any_robot/arm3dof/paper_mlprb": "mlp with `+h.options.structure=rigid_body`, with the goal's integral action",
+               "any_robot/panda/paper_mlp": "fingers locked, with the goal's integral action"}
 
 
 def block_any_robot_learned(res: Results) -> str:
