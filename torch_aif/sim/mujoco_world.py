@@ -1,0 +1,495 @@
+"""A second world: the same arms simulated by MuJoCo and seen through a rendered camera image.
+
+:class:`MujocoWorld` has the interface of :class:`~torch_aif.sim.Simulator` (it is a subclass:
+``reset``, ``step(tau)``, ``t``, ``steps``, ``q``, ``qd``, ``get_state`` / ``set_state``,
+``batch_shape``, :class:`~torch_aif.sim.Observation`, :class:`~torch_aif.sim.SensorNoise`,
+torque limits, joint limits). What differs is where the numbers come from:
+
+* **dynamics**: MuJoCo integrates the arm (``mj_step``), built by MuJoCo's own URDF importer
+  from the URDF the :class:`~torch_aif.robot.Arm` was read from, reduced the same way (the Arm's
+  ``ee_link`` and every locked joint, fingers beyond ``ee_link`` included, made fixed:
+  :func:`torch_aif.robot.urdf.resolve_chain`). The project adds one motor per joint
+  (``tau = ctrl``, ``ctrlrange = +-torque_limit``), joint damping ``beta = arm.damping``,
+  armature 0, no friction loss, no contacts, gravity ``arm.gravity``.
+* **vision**: the camera is the Arm's :class:`~torch_aif.robot.PinholeCamera` (same pose, same
+  intrinsics) rendered offscreen by ``mujoco.Renderer``; ``v`` is what a colour-blob detector
+  (:func:`detect_marker`) finds in the RGB image, ``vd`` the finite difference of two successive
+  detections. The pinhole projection (``camera.ee_pixels``) is only written to the ground-truth
+  fields ``v_true, vd_true``; it never enters ``v, vd, visible``.
+
+MODEL (what is added to MuJoCo's URDF import, ``fusestatic="false"`` so every link keeps its body)
+    * geometry: the URDF's ``<visual>`` / ``<collision>`` elements are dropped (example-robot-data
+      ships COLLADA visual meshes that MuJoCo cannot read, and the Panda's hand mesh would enclose
+      the end-effector point) and every robot is drawn as a capsule skeleton: one capsule of radius
+      ``link_radius`` per joint on the root-to-``ee_link`` path, from the parent link's origin to
+      the joint's origin. Capsules are light grey; they have no mass (``inertiafromgeom=false``:
+      the inertias are the URDF's ``<inertial>`` blocks only) and no contacts.
+    * marker: a sphere of radius ``marker_radius`` centred on the ``ee_link`` origin (the Arm's
+      end-effector point), pure magenta ``(1, 0, 1)``, emissive and without specular light, so it
+      renders as ``(255, 0, 255)`` whatever the lighting. Nothing else in the scene has
+      ``min(r, b) > g`` (checked when the model is built).
+    * camera: ``R_mj = R_cv diag(1, -1, -1)`` (MuJoCo cameras look down ``-z`` with ``y`` up; the
+      optical frame looks down ``+z`` with ``y`` down); a camera on a moving link rides on that
+      link's body with the offset ``T_frame_cam``. ``fovy = 2 atan(H / (2 fy))``; cameras with
+      ``fx != fy`` or an off-centre principal point use MuJoCo's intrinsic camera
+      (``sensorsize``, ``focalpixel``, ``principalpixel``, ``resolution``).
+    * lights: the headlight and one directional light from above.
+
+INTEGRATORS
+    ``"semi_implicit_euler"`` is MuJoCo's ``Euler`` with ``mjDSBL_EULERDAMP`` (MuJoCo's Euler is
+    otherwise implicit in the joint damping): ``qd' = qd + dt qdd(q, qd, tau)``,
+    ``q' = q + dt qd'``, the built-in simulator's rule. ``"rk4"`` is MuJoCo's ``RK4`` (torque held
+    over the step). Both then agree with :class:`~torch_aif.sim.Simulator` to integration round-off
+    (``tests/sim/test_mujoco_world.py``).
+
+JOINT LIMITS
+    ``"clamp"`` and ``"none"`` are the built-in simulator's rules (MuJoCo's own limits off);
+    ``"mujoco"`` uses MuJoCo's soft limit constraints instead (a joint may overshoot its limit a
+    little, as in MuJoCo; the clamp is not applied).
+
+BATCH
+    ``B = prod(batch_shape)`` ``MjData`` of one ``MjModel``, stepped in a Python loop. The agent
+    closes the loop every step (the torque of step ``k + 1`` depends on the observation of step
+    ``k``), so every call advances one step; ``mujoco.rollout`` pays off for long open-loop
+    horizons and threads, neither of which this has, and each camera frame needs a per-arm
+    ``MjData`` for ``mjv_updateScene`` anyway. The state of record is the simulator's ``(q, qd)``
+    tensors: each step writes them into the arm's ``MjData``, steps, and reads them back, so
+    ``get_state`` / ``set_state`` are the built-in ones.
+
+CAMERA AND DETECTOR
+    Every ``camera_period`` steps each arm is rendered at ``round(render_scale * (W, H))`` pixels
+    (the renderer's 4x multisampling is kept: edge pixels blend the marker's colour with what is
+    behind it in proportion to coverage) and :func:`detect_marker` returns the weighted centroid.
+    ``visible`` is True when the marker is detected in this frame *and* the previous one (``vd``
+    needs both), so it is False for the first frame after ``reset``, when the marker leaves the
+    image (a blob touching the border is rejected: its centroid would be biased) and when the arm
+    hides it. A partly hidden marker still counts once at least ``min_marker_area`` render pixels
+    of it are seen; its centroid is then biased towards the visible part (detection error "as it
+    comes"). Detections are mapped to the camera's pixel units by ``1 / render_scale``.
+
+The remaining ground-truth fields are those of :class:`~torch_aif.sim.Simulator`: ``qdd_true`` is
+``arm.forward_dynamics`` (MuJoCo's acceleration agrees with it to ~1e-9 relative where no limit
+is active, see the tests), ``v_true, vd_true`` the pinhole projection of the Arm's end-effector.
+
+GL BACKEND
+    ``MUJOCO_GL`` is set to ``egl`` unless the user has set it before ``mujoco`` is first imported;
+    a renderer that cannot be created raises one line naming the fix.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import xml.etree.ElementTree as ET
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .simulator import SensorNoise, Simulator
+
+__all__ = ["MujocoWorld", "detect_marker", "build_mujoco_model", "import_mujoco", "MARKER_RGBA",
+           "JOINT_LIMIT_MODES_MUJOCO"]
+
+#: the marker's colour; the detector keys on ``min(R, B) - G``
+MARKER_RGBA = (1.0, 0.0, 1.0, 1.0)
+LINK_RGBA = (0.70, 0.72, 0.70, 1.0)
+#: MuJoCo geom groups of the skeleton and of the marker (a scene option can hide either)
+LINK_GROUP, MARKER_GROUP = 1, 2
+JOINT_LIMIT_MODES_MUJOCO = ("clamp", "none", "mujoco")
+_GL_CHOSEN_BEFORE = False  # mujoco was imported before MUJOCO_GL was set (then it is not egl)
+
+
+def import_mujoco():
+    """``import mujoco`` with ``MUJOCO_GL=egl`` unless the user chose a backend; one-line error
+    naming the extra when it is not installed."""
+    global _GL_CHOSEN_BEFORE
+    if "MUJOCO_GL" not in os.environ:
+        if "mujoco" in sys.modules:  # imported already: its GL backend was chosen without us
+            _GL_CHOSEN_BEFORE = True
+        os.environ["MUJOCO_GL"] = "egl"
+    try:
+        import mujoco
+    except ImportError as e:
+        raise ImportError(f"the MuJoCo world needs the mujoco package: pip install \"torch_aif[mujoco]\" ({e})") from None
+    return mujoco
+
+
+# ============================================================================ the model
+def _strip_geometry(model) -> str:
+    """The reduced URDF text (locks applied) without ``<visual>`` / ``<collision>`` and with the
+    MuJoCo extension that keeps every link as its own body."""
+    root = ET.fromstring(model.to_xml_string())
+    for link in root.findall("link"):
+        for tag in ("visual", "collision"):
+            for e in link.findall(tag):
+                link.remove(e)
+    mj = ET.SubElement(root, "mujoco")
+    ET.SubElement(mj, "compiler", {"discardvisual": "false", "fusestatic": "false", "angle": "radian"})
+    return ET.tostring(root, encoding="unicode")
+
+
+def _mat_to_quat(R) -> list:
+    mujoco = import_mujoco()
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).reshape(9))
+    return q.tolist()
+
+
+def _camera_pose_mj(T_cv) -> tuple[list, list]:
+    """OpenCV camera pose (4, 4) -> MuJoCo camera ``pos`` (3,) and ``quat`` (4,) in the same parent."""
+    T = np.asarray(T_cv, dtype=np.float64)
+    R_mj = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+    return T[:3, 3].tolist(), _mat_to_quat(R_mj)
+
+
+def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, marker_radius: float = 0.015,
+                       link_radius: float = 0.01):
+    """The ``MjSpec`` of ``arm`` (see the module docstring for what is added), not yet compiled.
+
+    Args:
+        arm: a :class:`torch_aif.robot.Arm` (its ``source``, ``ee_link``, ``locked_joints``,
+            ``damping``, ``gravity``, ``q_lower`` / ``q_upper`` are used).
+        camera: a :class:`torch_aif.robot.PinholeCamera` or ``None`` (no camera, no renderer).
+        urdf: the URDF file or XML text; default ``arm.source`` (must then be a file).
+        render_scale: the camera is rendered at ``round(render_scale * (width, height))``.
+        marker_radius, link_radius: sphere and capsule radii [m]; ``link_radius < marker_radius``
+            so that the skeleton's last capsule ends inside the marker.
+    """
+    mujoco = import_mujoco()
+    from torch_aif.robot.urdf import parse_urdf, resolve_chain
+
+    src = arm.source if urdf is None else urdf
+    if urdf is None and not os.path.isfile(str(src)):
+        raise ValueError(f"MujocoWorld: the arm was not read from a file (source {src!r}); pass urdf= (path or XML)")
+    for name, val in (("marker_radius", marker_radius), ("link_radius", link_radius)):
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+            raise ValueError(f"MujocoWorld: {name} must be a positive length in m, got {val!r}")
+    if link_radius >= marker_radius:
+        raise ValueError(f"MujocoWorld: link_radius ({link_radius}) must be < marker_radius ({marker_radius})")
+    model = parse_urdf(src)
+    chain = resolve_chain(model, arm.ee_link, dict(arm.locked_joints))
+    names = [j.name for j in chain.joints]
+    if names != list(arm.joint_names):
+        raise ValueError(f"MujocoWorld: the URDF's chain {names} differs from the arm's joints {arm.joint_names}")
+    spec = mujoco.MjSpec.from_string(_strip_geometry(model))
+    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
+    spec.option.gravity = arm.gravity.detach().double().cpu().numpy()
+
+    # capsule skeleton along the root-to-ee path, in the parent link's frame
+    # (group LINK_GROUP); the capsule that ends at the marker stops 2 marker radii short of its
+    # centre, so that it does not cover the marker's rim from most viewpoints
+    link, gap = chain.ee_link, 2.0 * marker_radius
+    while link != model.root:
+        j = model.parent_joint(link)
+        p = j.origin[:3, 3]
+        length = float(np.linalg.norm(p))
+        if gap > 0 and length > 1e-9:
+            p = p * max(0.0, 1.0 - gap / length)
+            gap = 0.0
+        if float(np.linalg.norm(p)) > 1e-9:
+            spec.body(j.parent).add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, *p.tolist()],
+                                         size=[link_radius, 0, 0], rgba=LINK_RGBA, contype=0, conaffinity=0,
+                                         group=LINK_GROUP, name=f"aif_link_{j.name}")
+        link = j.parent
+    mat = spec.add_material(name="aif_marker", rgba=MARKER_RGBA, emission=1.0, specular=0.0, shininess=0.0,
+                            reflectance=0.0)
+    spec.body(chain.ee_link).add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[marker_radius, 0, 0],
+                                      rgba=MARKER_RGBA, material=mat.name, contype=0, conaffinity=0,
+                                      group=MARKER_GROUP, name="aif_marker")
+    spec.worldbody.add_light(name="aif_sun", pos=[0, 0, 5], dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.5],
+                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)
+
+    # motors: tau = ctrl; the project's torque limit is applied by the simulator and by ctrlrange
+    for j in chain.joints:
+        spec.joint(j.name).actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        spec.add_actuator(name=f"aif_motor_{j.name}", target=j.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+
+    if camera is not None:
+        W, H = int(camera.width), int(camera.height)
+        w, h = max(1, round(render_scale * W)), max(1, round(render_scale * H))
+        if camera.frame_name is None:
+            parent, T = spec.worldbody, camera.T_world_cam
+        else:
+            parent, T = spec.body(camera.frame_name), camera.T_frame_cam
+        pos, quat = _camera_pose_mj(T.detach().double().cpu().numpy())
+        cam = parent.add_camera(name="aif_camera", pos=pos, quat=quat)
+        fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+        if fx == fy and cx == W / 2 and cy == H / 2:
+            cam.fovy = math.degrees(2.0 * math.atan(H / (2.0 * fy)))
+        else:  # MuJoCo's intrinsic camera: sensor of W x H "pixels" of size 1
+            cam.sensor_size = [float(W), float(H)]
+            cam.resolution = [float(W), float(H)]
+            cam.focal_pixel = [fx, fy]
+            cam.principal_pixel = [cx - W / 2.0, cy - H / 2.0]
+        spec.visual.global_.offwidth = max(int(spec.visual.global_.offwidth), w)
+        spec.visual.global_.offheight = max(int(spec.visual.global_.offheight), h)
+    return spec
+
+
+# ============================================================================ the detector
+def detect_marker(images, min_area: float = 3.0, threshold: float = 0.1):
+    """Sub-pixel centroid of the magenta marker in RGB images, vectorised over the batch.
+
+    Each pixel gets the weight ``w = clip((min(R, B) - G) / 255, 0, 1)``, zeroed below
+    ``threshold``: 1 on the marker, 0 on grey or black, and (with multisampling) the covered
+    fraction on the marker's rim, so the weighted centroid is sub-pixel. Pixel ``(i, j)`` (row,
+    column) has its centre at ``(u, v) = (j + 0.5, i + 0.5)`` (the image covers ``0 <= u < W``).
+
+    Args:
+        images: (N, H, W, 3) uint8 (numpy or torch).
+    Returns:
+        ``uv`` (N, 2) float64 numpy ``(sum w u, sum w v) / sum w`` (0 where nothing is found),
+        ``area`` (N,) ``sum w`` [px], ``found`` (N,) bool: ``area >= min_area`` and no weight on
+        the image border (a marker cut by the border has a biased centroid).
+    """
+    img = images.cpu().numpy() if torch.is_tensor(images) else np.asarray(images)
+    if img.ndim != 4 or img.shape[-1] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"images must be (N, H, W, 3) uint8, got {img.shape} {img.dtype}")
+    x = img.astype(np.int16)
+    w = np.clip(np.minimum(x[..., 0], x[..., 2]) - x[..., 1], 0, 255).astype(np.float64) / 255.0
+    w[w < threshold] = 0.0
+    N, H, W = w.shape
+    area = w.sum((1, 2))
+    safe = np.where(area > 0, area, 1.0)
+    u = w.sum(1) @ (np.arange(W) + 0.5) / safe
+    v = w.sum(2) @ (np.arange(H) + 0.5) / safe
+    border = (w[:, 0, :].any(-1) | w[:, -1, :].any(-1) | w[:, :, 0].any(-1) | w[:, :, -1].any(-1))
+    found = (area >= min_area) & ~border
+    return np.stack([u, v], -1), area, found
+
+
+# ============================================================================ the world
+def _set_scalar(obj, name: str, value: float) -> None:
+    """Set a joint's scalar property: a float in MuJoCo 3; in MuJoCo 4 ``damping`` and
+    ``stiffness`` are arrays whose first entry is the linear coefficient (the rest set to 0)."""
+    cur = getattr(obj, name)
+    if isinstance(cur, np.ndarray):
+        new = np.zeros_like(cur)
+        new.flat[0] = value
+        setattr(obj, name, new)
+    else:
+        setattr(obj, name, value)
+
+
+class MujocoWorld(Simulator):
+    """``B`` arms simulated by MuJoCo, observed through encoders and a rendered camera.
+
+    Args (beyond :class:`~torch_aif.sim.Simulator`'s ``arm, camera, batch_shape, dt, integrator,
+    noise, camera_period, torque_limit, seed, true_acceleration``):
+        joint_limits: ``"clamp"`` | ``"none"`` (the built-in rules) | ``"mujoco"`` (MuJoCo's
+            soft limit constraints).
+        urdf: the URDF (path or XML text) if ``arm.source`` is not a file.
+        render_scale: render at ``round(render_scale * (width, height))`` of the camera's image;
+            detections are divided by it, so ``v`` is in the camera's pixel units.
+        marker_radius, link_radius: [m], see :func:`build_mujoco_model`.
+        min_marker_area: render pixels the detector needs to report the marker.
+
+    Attributes: ``mj_model``, ``mj_data`` (list of ``B`` MjData, flattened batch order),
+    ``images`` ((B, h, w, 3) uint8 numpy, the last camera frame, or None), ``marker_area``
+    ((*B,) float64, the detector's blob area in render pixels, last frame).
+
+    Raises ``ValueError`` (one line) for bad arguments, and at ``step`` when the arm's inertial
+    parameters changed after construction (a payload added to ``arm`` does not reach MuJoCo:
+    build a new world).
+    """
+
+    def __init__(self, arm, camera=None, batch_shape: Sequence[int] | int = (), dt: float = 1e-3,
+                 integrator: str = "semi_implicit_euler", noise: Optional[SensorNoise] = None,
+                 camera_period: int = 1, torque_limit=None, joint_limits: str = "clamp", seed: int = 0,
+                 true_acceleration: bool = True, urdf=None, render_scale: float = 1.0,
+                 marker_radius: float = 0.015, link_radius: float = 0.01, min_marker_area: float = 3.0):
+        mujoco = import_mujoco()
+        if joint_limits not in JOINT_LIMIT_MODES_MUJOCO:
+            raise ValueError(f"joint_limits must be one of {JOINT_LIMIT_MODES_MUJOCO}, got {joint_limits!r}")
+        if (isinstance(render_scale, bool) or not isinstance(render_scale, (int, float))
+                or not math.isfinite(render_scale) or not 0 < render_scale <= 4):
+            raise ValueError(f"render_scale must be in (0, 4], got {render_scale!r}")
+        if not (isinstance(min_marker_area, (int, float)) and min_marker_area > 0):
+            raise ValueError(f"min_marker_area must be > 0 render pixels, got {min_marker_area!r}")
+        for attr in ("source", "ee_link", "locked_joints", "joint_names", "damping", "body_mass"):
+            if not hasattr(arm, attr):
+                raise TypeError(f"arm has no attribute {attr!r}; MujocoWorld needs a torch_aif.robot.Arm")
+        if bool((arm.body_mass != arm._base_mass).any()):
+            raise ValueError("MujocoWorld: the arm carries a payload (arm.add_payload); MuJoCo is built from the "
+                             "URDF alone: call arm.clear_payload() or use the built-in Simulator")
+        self._mj = mujoco
+        self.render_scale = float(render_scale)
+        self.min_marker_area = float(min_marker_area)
+        spec = build_mujoco_model(arm, camera, urdf, render_scale, marker_radius, link_radius)
+        opt = spec.option
+        opt.timestep = float(dt)
+        dis = mujoco.mjtDisableBit
+        opt.disableflags |= int(dis.mjDSBL_CONTACT)
+        if integrator == "semi_implicit_euler":
+            opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+            opt.disableflags |= int(dis.mjDSBL_EULERDAMP)
+        elif integrator == "rk4":
+            opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        if joint_limits != "mujoco":
+            opt.disableflags |= int(dis.mjDSBL_LIMIT)
+        lo, hi = arm.q_lower.detach().double().cpu().numpy(), arm.q_upper.detach().double().cpu().numpy()
+        for k, name in enumerate(arm.joint_names):
+            j = spec.joint(name)
+            _set_scalar(j, "damping", float(arm.damping[k]))
+            _set_scalar(j, "stiffness", 0.0)
+            j.armature, j.frictionloss = 0.0, 0.0
+            finite = bool(np.isfinite(lo[k]) and np.isfinite(hi[k]))
+            j.limited = mujoco.mjtLimited.mjLIMITED_TRUE if finite else mujoco.mjtLimited.mjLIMITED_FALSE
+            if finite:
+                j.range = [float(lo[k]), float(hi[k])]
+        try:
+            self.mj_model = spec.compile()
+        except Exception as e:  # mujoco.FatalError / ValueError with a multi-line text
+            raise ValueError(f"MujocoWorld: MuJoCo could not compile the model: {str(e).strip().splitlines()[0]}") from None
+        m = self.mj_model
+        if m.nq != arm.n_dof or m.nv != arm.n_dof:
+            raise ValueError(f"MujocoWorld: MuJoCo model has nq={m.nq}, nv={m.nv}, the arm n={arm.n_dof}")
+        self._qadr = np.array([m.joint(nm).qposadr[0] for nm in arm.joint_names])
+        self._vadr = np.array([m.joint(nm).dofadr[0] for nm in arm.joint_names])
+        self._aadr = np.array([m.actuator(f"aif_motor_{nm}").id for nm in arm.joint_names])
+        self._check_marker_colour()
+        self._inertia0 = arm.body_mass.detach().clone()
+
+        shape = (batch_shape,) if isinstance(batch_shape, int) and not isinstance(batch_shape, bool) else batch_shape
+        n_arms = int(np.prod(tuple(shape))) if len(tuple(shape)) else 1
+        self.mj_data = [mujoco.MjData(m) for _ in range(n_arms)]
+        self.renderer = None
+        self.images = None
+        if camera is not None:
+            self._cam_id = m.camera("aif_camera").id
+            w = max(1, round(self.render_scale * int(camera.width)))
+            h = max(1, round(self.render_scale * int(camera.height)))
+            try:
+                self.renderer = mujoco.Renderer(m, height=h, width=w)
+            except Exception as e:
+                gl = "unset (mujoco was imported first)" if _GL_CHOSEN_BEFORE else repr(os.environ.get("MUJOCO_GL"))
+                raise RuntimeError(
+                    f"MujocoWorld: no OpenGL context for offscreen rendering with MUJOCO_GL={gl} "
+                    f"({str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}); set MUJOCO_GL=egl before "
+                    "importing mujoco and install EGL (apt install libegl1), or OSMesa (libosmesa6, MUJOCO_GL=osmesa), or run with camera=None") from None
+        self._det_prev = None
+        super().__init__(arm, camera, batch_shape=batch_shape, dt=dt, integrator=integrator, noise=noise,
+                         camera_period=camera_period, torque_limit=torque_limit,
+                         joint_limits="none" if joint_limits == "mujoco" else joint_limits, seed=seed,
+                         true_acceleration=true_acceleration)
+        self.joint_limits = joint_limits
+        ctrl = m.actuator_ctrlrange
+        lim = self.torque_limit.detach().double().cpu().numpy()
+        for k, a in enumerate(self._aadr):
+            if math.isfinite(lim[k]):
+                m.actuator_ctrllimited[a] = 1
+                ctrl[a] = [-lim[k], lim[k]]
+
+    def close(self) -> None:
+        """Free the renderer's GL context (also done by the garbage collector)."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+    # ------------------------------------------------------------------ internals
+    def _check_marker_colour(self) -> None:
+        m = self.mj_model
+        marker = m.geom("aif_marker").id
+        rgba = np.asarray(m.geom_rgba)
+        bad = [m.geom(i).name for i in range(m.ngeom)
+               if i != marker and min(rgba[i, 0], rgba[i, 2]) - rgba[i, 1] >= 0.1]
+        if bad:
+            raise ValueError(f"MujocoWorld: geoms {bad} have the marker's colour (min(r, b) - g >= 0.1)")
+
+    def _flat(self, x: Tensor) -> np.ndarray:
+        return x.detach().reshape(-1, x.shape[-1]).to(device="cpu", dtype=torch.float64).numpy()
+
+    def _integrate(self, q: Tensor, qd: Tensor, tau: Tensor) -> tuple[Tensor, Tensor]:
+        """One ``mj_step`` per arm from ``(q, qd)`` (*B, n) under ``tau`` (*B, n)."""
+        if not torch.equal(self.arm.body_mass.detach(), self._inertia0):
+            raise ValueError("MujocoWorld: the arm's inertial parameters changed after the world was built "
+                             "(arm.add_payload?); MuJoCo does not see it: build a new MujocoWorld")
+        mj, m = self._mj, self.mj_model
+        Q, QD, TAU = self._flat(q), self._flat(qd), self._flat(tau)
+        Q1, QD1 = np.empty_like(Q), np.empty_like(QD)
+        qa, va, aa = self._qadr, self._vadr, self._aadr
+        for i, d in enumerate(self.mj_data):
+            d.qpos[qa] = Q[i]
+            d.qvel[va] = QD[i]
+            d.ctrl[aa] = TAU[i]
+            mj.mj_step(m, d)
+            Q1[i] = d.qpos[qa]
+            QD1[i] = d.qvel[va]
+        as_t = lambda a: torch.as_tensor(a, device=self.device).to(self.dtype).reshape(q.shape)  # noqa: E731
+        return as_t(Q1), as_t(QD1)
+
+    def mujoco_dynamics(self, q, qd):
+        """MuJoCo's mass matrix ``M(q)`` (N, n, n) (``mj_fullM``) and bias forces
+        ``C(q, qd) qd + G(q)`` (N, n) (``qfrc_bias``; damping is not in it) at ``N`` states
+        ``q, qd`` (N, n), float64 numpy, in the arm's joint order (for cross-checks)."""
+        mj, m = self._mj, self.mj_model
+        Q, QD = np.atleast_2d(np.asarray(q, dtype=np.float64)), np.atleast_2d(np.asarray(qd, dtype=np.float64))
+        d = mj.MjData(m)
+        n = m.nv
+        Ms, bias = np.zeros((len(Q), n, n)), np.zeros((len(Q), n))
+        full = np.zeros((n, n))
+        for i in range(len(Q)):
+            d.qpos[self._qadr], d.qvel[self._vadr] = Q[i], QD[i]
+            mj.mj_forward(m, d)
+            try:
+                mj.mj_fullM(m, d, full)          # MuJoCo >= 4: mj_fullM(m, d, dst)
+            except TypeError:
+                mj.mj_fullM(m, full, d.qM)       # MuJoCo 3: mj_fullM(m, dst, qM)
+            Ms[i] = full[np.ix_(self._vadr, self._vadr)]
+            bias[i] = d.qfrc_bias[self._vadr]
+        return Ms, bias
+
+    def render(self, q: Tensor, scene_option=None) -> np.ndarray:
+        """Camera images (B, h, w, 3) uint8 of the arms at ``q`` (*B, n) (the MjData are posed
+        there). ``scene_option``: a ``mujoco.MjvOption`` (e.g. ``geomgroup[LINK_GROUP] = 0``
+        hides the arm)."""
+        if self.renderer is None:
+            raise ValueError("MujocoWorld.render: this world has no camera")
+        mj, m = self._mj, self.mj_model
+        Q = self._flat(q)
+        r = self.renderer
+        out = np.empty((len(self.mj_data), r.height, r.width, 3), dtype=np.uint8)
+        for i, d in enumerate(self.mj_data):
+            d.qpos[self._qadr] = Q[i]
+            mj.mj_kinematics(m, d)
+            mj.mj_camlight(m, d)
+            r.update_scene(d, camera=self._cam_id, scene_option=scene_option)
+            out[i] = r.render()
+        return out
+
+    def _sample_camera(self, q: Tensor, qd: Tensor) -> None:
+        if self.camera is None:
+            return
+        # ground truth (evaluation only): the pinhole projection of the Arm's end-effector
+        v_true, vd_true, _ = self.camera.ee_pixels_and_velocity(self.arm, q, qd)
+        self._v_true, self._vd_true = v_true.detach(), vd_true.detach()
+        # the observation: detections in the rendered image
+        self.images = self.render(q)
+        uv, area, found = detect_marker(self.images, self.min_marker_area)
+        pix = torch.as_tensor(uv / self.render_scale, device=self.device).to(self.dtype).reshape(self.batch_shape + (2,))
+        found = torch.as_tensor(found, device=self.device).reshape(self.batch_shape)
+        self.marker_area = area.reshape(self.batch_shape)
+        period = self.camera_period * self.dt
+        if self._steps == 0 or self._det_prev is None:
+            prev_pix, prev_found = pix, torch.zeros_like(found)
+        else:
+            prev_pix, prev_found = self._det_prev
+        vd = torch.where((found & prev_found)[..., None], (pix - prev_pix) / period, torch.zeros_like(pix))
+        self._det_prev = (pix, found)
+        self._cam_visible = found & prev_found
+        self._v = self._noisy(pix, self.noise.v)
+        self._vd = self._noisy(vd, self.noise.vd)
+
+    def get_state(self) -> dict:
+        """:meth:`Simulator.get_state` plus the last detection (``vd`` differences against it)."""
+        s = super().get_state()
+        if self._det_prev is not None:
+            s["det_prev"] = (self._det_prev[0].clone(), self._det_prev[1].clone())
+        return s
+
+    def set_state(self, state: dict) -> None:
+        super().set_state(state)
+        prev = state.get("det_prev")
+        self._det_prev = None if prev is None else (prev[0].to(self.dtype).clone(), prev[1].clone())
