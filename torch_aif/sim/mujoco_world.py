@@ -113,6 +113,9 @@ def import_mujoco():
         import mujoco
     except ImportError as e:
         raise ImportError(f"the MuJoCo world needs the mujoco package: pip install \"torch_aif[mujoco]\" ({e})") from None
+    except RuntimeError as e:  # e.g. an unknown MUJOCO_GL value
+        raise RuntimeError(f"MuJoCo could not start with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} "
+                           f"({str(e).strip()}); use MUJOCO_GL=egl (or osmesa, glfw)") from None
     return mujoco
 
 
@@ -222,7 +225,8 @@ def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, m
             cam.sensor_size = [float(W), float(H)]
             cam.resolution = [float(W), float(H)]
             cam.focal_pixel = [fx, fy]
-            cam.principal_pixel = [cx - W / 2.0, cy - H / 2.0]
+            # MuJoCo moves the image by minus this offset (measured; the off-centre test checks it)
+            cam.principal_pixel = [W / 2.0 - cx, H / 2.0 - cy]
         spec.visual.global_.offwidth = max(int(spec.visual.global_.offwidth), w)
         spec.visual.global_.offheight = max(int(spec.visual.global_.offheight), h)
     return spec
@@ -301,6 +305,10 @@ class MujocoWorld(Simulator):
                  true_acceleration: bool = True, urdf=None, render_scale: float = 1.0,
                  marker_radius: float = 0.015, link_radius: float = 0.01, min_marker_area: float = 3.0):
         mujoco = import_mujoco()
+        if camera is not None:
+            for attr in ("ee_pixels_and_velocity", "width", "height", "K", "T_world_cam", "frame_name"):
+                if not hasattr(camera, attr):
+                    raise TypeError(f"camera has no attribute {attr!r}; expected a PinholeCamera or None")
         if joint_limits not in JOINT_LIMIT_MODES_MUJOCO:
             raise ValueError(f"joint_limits must be one of {JOINT_LIMIT_MODES_MUJOCO}, got {joint_limits!r}")
         if (isinstance(render_scale, bool) or not isinstance(render_scale, (int, float))
@@ -364,11 +372,14 @@ class MujocoWorld(Simulator):
             try:
                 self.renderer = mujoco.Renderer(m, height=h, width=w)
             except Exception as e:
-                gl = "unset (mujoco was imported first)" if _GL_CHOSEN_BEFORE else repr(os.environ.get("MUJOCO_GL"))
+                import torch_aif
+                late = _GL_CHOSEN_BEFORE or torch_aif._MUJOCO_GL_LATE
+                gl = ("unset when mujoco was first imported (before torch_aif)" if late
+                      else repr(os.environ.get("MUJOCO_GL")))
                 raise RuntimeError(
                     f"MujocoWorld: no OpenGL context for offscreen rendering with MUJOCO_GL={gl} "
-                    f"({str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}); set MUJOCO_GL=egl before "
-                    "importing mujoco and install EGL (apt install libegl1), or OSMesa (libosmesa6, MUJOCO_GL=osmesa), or run with camera=None") from None
+                    f"({str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}); set MUJOCO_GL=egl in the "
+                    "environment (or import torch_aif before mujoco) with EGL installed (apt install libegl1), or OSMesa (libosmesa6, MUJOCO_GL=osmesa), or run with camera=None") from None
         self._det_prev = None
         super().__init__(arm, camera, batch_shape=batch_shape, dt=dt, integrator=integrator, noise=noise,
                          camera_period=camera_period, torque_limit=torque_limit,

@@ -1,0 +1,300 @@
+"""MujocoWorld cross-checks: MuJoCo's dynamics vs the Arm, trajectories vs the built-in Simulator,
+the marker detector vs the pinhole projection, occlusion, and the Simulator interface.
+
+MuJoCo is in the ``test`` extra (``pip install -e ".[test]"``); without it the module is skipped.
+"""
+import math
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+import torch_aif  # noqa: E402,F401  (first: it sets MUJOCO_GL=egl before mujoco is imported)
+
+pytest.importorskip("mujoco")
+
+from torch_aif.robot import DEFAULT_URDF, Arm, PinholeCamera, default_camera  # noqa: E402
+from torch_aif.robot.camera import sample_joint_configurations  # noqa: E402
+from torch_aif.sim import Simulator  # noqa: E402
+from torch_aif.sim.mujoco_world import LINK_GROUP, MujocoWorld, detect_marker, import_mujoco  # noqa: E402
+
+ASSETS = os.path.join(os.path.dirname(__file__), "..", "assets")
+ARM3 = os.path.join(ASSETS, "arm3dof_skew.urdf")
+
+
+def _arm(name, dtype=torch.float64):
+    if name == "default":
+        return Arm.from_urdf(DEFAULT_URDF, dtype=dtype)
+    if name == "arm3dof":
+        return Arm.from_urdf(ARM3, dtype=dtype)
+    from torch_aif.robot import ZooError, load_zoo_arm
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return load_zoo_arm(name, dtype=dtype)
+    except ZooError as e:
+        pytest.skip(str(e))
+
+
+@pytest.fixture(scope="module")
+def default_world():
+    arm = Arm.from_urdf(DEFAULT_URDF)
+    cam = default_camera(arm)
+    w = MujocoWorld(arm, cam, batch_shape=(48,), render_scale=0.5, marker_radius=0.02)
+    yield arm, cam, w
+    w.close()
+
+
+# ---------------------------------------------------------------------------- dynamics
+@pytest.mark.parametrize("name", ["default", "arm3dof", "panda"])
+def test_mass_matrix_and_bias_match_arm(name):
+    """mj_fullM vs Arm.mass_matrix and qfrc_bias vs C qd + G (Arm.bias_forces holds beta qd too,
+    MuJoCo puts damping in qfrc_passive) at random states, relative 1e-6 in float64."""
+    arm = _arm(name)
+    w = MujocoWorld(arm, None, joint_limits="none")
+    q = sample_joint_configurations(arm, 16, seed=2)
+    qd = 2.0 * torch.randn(16, arm.n_dof, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    M, bias = w.mujoco_dynamics(q.numpy(), qd.numpy())
+    M_arm = arm.mass_matrix(q).numpy()
+    b_arm = (arm.bias_forces(q, qd) - arm.damping * qd).numpy()
+    assert np.abs(M - M_arm).max() <= 1e-6 * np.abs(M_arm).max()
+    assert np.abs(bias - b_arm).max() <= 1e-6 * np.abs(b_arm).max()
+    # the comparison is not empty: the bias varies with the state and M has coupling
+    assert np.abs(b_arm).max() > 0.1 and np.abs(M_arm[:, 0, 1]).max() > 1e-3
+
+
+def _sine_torques(arm, B, k, dt, phase):
+    amp = 0.4 * torch.clamp(arm.effort_limit, max=20.0)
+    return amp * torch.sin(2 * math.pi * 1.5 * k * dt + phase)
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+@pytest.mark.parametrize("name", ["default", "arm3dof"])
+def test_trajectory_matches_simulator(name, integrator):
+    """1 s of sinusoidal torques (hitting the joint limits: the clamp rule is the same) from the
+    same start: MuJoCo and the built-in simulator agree to 1e-4 rad."""
+    arm = _arm(name)
+    B, dt = 3, 1e-3
+    kw = dict(batch_shape=(B,), dt=dt, integrator=integrator, joint_limits="clamp", true_acceleration=False)
+    w, s = MujocoWorld(arm, None, **kw), Simulator(arm, None, **kw)
+    phase = 6.28 * torch.rand(B, arm.n_dof, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    w.reset(), s.reset()
+    moved = 0.0
+    for k in range(int(round(1.0 / dt))):
+        tau = _sine_torques(arm, B, k, dt, phase)
+        ow, os_ = w.step(tau), s.step(tau)
+        moved = max(moved, float(os_.q_true.abs().max()))
+    assert w.t == pytest.approx(1.0) and w.steps == 1000
+    assert float((ow.q_true - os_.q_true).abs().max()) < 1e-4
+    assert float((ow.qd_true - os_.qd_true).abs().max()) < 1e-3
+    assert moved > 0.3  # the arms really moved
+
+
+def test_euler_damping_is_explicit():
+    """Without mjDSBL_EULERDAMP MuJoCo's Euler would treat damping implicitly; the world's
+    semi-implicit Euler must equal qd' = qd + dt M^-1 (tau - b - beta qd) with beta qd explicit."""
+    arm = _arm("default")
+    w = MujocoWorld(arm, None, dt=0.01, integrator="semi_implicit_euler", joint_limits="none")
+    q0 = torch.tensor([0.2, -0.4], dtype=torch.float64)
+    qd0 = torch.tensor([3.0, -4.0], dtype=torch.float64)
+    w.reset(q0, qd0)
+    obs = w.step(torch.zeros(2, dtype=torch.float64))
+    qd1 = qd0 + 0.01 * arm.forward_dynamics(q0, qd0, torch.zeros(2, dtype=torch.float64))
+    assert torch.allclose(obs.qd_true, qd1, atol=1e-12, rtol=0)
+    assert torch.allclose(obs.q_true, q0 + 0.01 * qd1, atol=1e-12, rtol=0)
+
+
+def test_mujoco_joint_limits_stop_the_joint():
+    """joint_limits='mujoco': MuJoCo's soft limit holds the shoulder near its limit under a torque
+    that pushes it out (the clamp is off: a small overshoot is allowed)."""
+    arm = _arm("default")
+    w = MujocoWorld(arm, None, joint_limits="mujoco")
+    w.reset(torch.tensor([1.4, 0.0], dtype=torch.float64))
+    for _ in range(500):
+        obs = w.step(torch.tensor([15.0, 0.0], dtype=torch.float64))
+    q = float(obs.q_true[0])
+    assert 1.45 < q < 1.55
+    free = MujocoWorld(arm, None, joint_limits="none")
+    free.reset(torch.tensor([1.4, 0.0], dtype=torch.float64))
+    for _ in range(500):
+        obs = free.step(torch.tensor([15.0, 0.0], dtype=torch.float64))
+    assert float(obs.q_true[0]) > 2.0  # without limits it swings through
+
+
+def test_torque_limit_and_float32():
+    arm = _arm("default", torch.float32)
+    w = MujocoWorld(arm, None, batch_shape=(2,))
+    obs = w.step(torch.tensor([[100.0, -100.0], [1.0, 2.0]]))
+    assert obs.q.dtype == torch.float32 and obs.q.shape == (2, 2)
+    assert obs.tau.tolist() == [[20.0, -8.0], [1.0, 2.0]]
+    np.testing.assert_allclose(w.mj_model.actuator_ctrlrange, [[-20, 20], [-8, 8]])
+
+
+# ---------------------------------------------------------------------------- camera and detector
+def _fully_visible(world, q):
+    """Marker area with the arm drawn / with the arm hidden (group LINK_GROUP off): 1 when
+    nothing covers the marker. Test-side ground truth only."""
+    mujoco = import_mujoco()
+    opt = mujoco.MjvOption()
+    opt.geomgroup[LINK_GROUP] = 0
+    _, area_all, _ = detect_marker(world.render(q))
+    _, area_alone, found_alone = detect_marker(world.render(q, opt))
+    return (area_all >= 0.99 * area_alone) & found_alone
+
+
+def test_detector_matches_pinhole_projection(default_world):
+    """Default arm and camera rendered at 320x240: the detected marker centre agrees with the
+    pinhole projection of the end-effector to < 0.5 px RMS (camera pixels) where it is fully seen."""
+    arm, cam, w = default_world
+    q = sample_joint_configurations(arm, 48, seed=1)
+    w.reset(q)
+    v_true, in_image = cam.ee_pixels(arm, q)
+    uv, area, found = detect_marker(w.images)
+    v = torch.as_tensor(uv) / w.render_scale
+    full = torch.as_tensor(_fully_visible(w, q) & found) & in_image
+    assert int(full.sum()) >= 24
+    err = (v - v_true)[full]
+    rms = float(err.pow(2).sum(-1).mean().sqrt())
+    assert rms < 0.5, rms
+    assert torch.equal(torch.as_tensor(found), in_image)  # the default camera sees every sample
+
+
+def test_detector_with_off_centre_intrinsics():
+    """fx != fy and a shifted principal point go through MuJoCo's intrinsic camera; the detector
+    still agrees with the projection (a wrong sign or scale would be tens of pixels off)."""
+    arm = _arm("default")
+    cam = PinholeCamera.looking_at([0.2, -1.6, 1.0], [0.15, 0.0, 0.6], fx=300.0, fy=340.0, cx=180.0,
+                                   cy=110.0, width=320, height=240)
+    w = MujocoWorld(arm, cam, batch_shape=(16,), marker_radius=0.02)
+    q = sample_joint_configurations(arm, 16, seed=4)
+    w.reset(q)
+    uv, _, found = detect_marker(w.images)
+    v_true, in_image = cam.ee_pixels(arm, q)
+    ok = torch.as_tensor(_fully_visible(w, q) & found) & in_image
+    assert int(ok.sum()) >= 6
+    err = (torch.as_tensor(uv) - v_true)[ok]
+    assert float(err.pow(2).sum(-1).mean().sqrt()) < 0.5
+
+
+def test_occluded_marker_is_not_visible():
+    """A camera behind the elbow looking down the forearm at the marker: the projection is in the
+    image, but the arm hides the marker, so visible is False; from the other side it is seen."""
+    arm = _arm("default")
+    q = torch.tensor([0.3, 0.6], dtype=torch.float64)
+    elbow = arm.frame_pose(q, "forearm")[:3, 3]
+    ee = arm.forward_kinematics(q)
+    d = (elbow - ee) / torch.linalg.norm(elbow - ee)
+    intr = dict(fx=200.0, fy=200.0, cx=160.0, cy=120.0, width=320, height=240)
+    for eye, seen in ((elbow + 0.15 * d, False), (ee - 0.6 * d, True)):
+        cam = PinholeCamera.looking_at(eye, ee, up=[1.0, 0.0, 0.0], **intr)
+        w = MujocoWorld(arm, cam, batch_shape=(), marker_radius=0.02, link_radius=0.015)
+        w.reset(q)
+        obs = w.step(torch.zeros(2, dtype=torch.float64))  # a second frame (vd needs two)
+        _, in_image = cam.ee_pixels(arm, q)
+        assert bool(in_image)
+        assert bool(obs.visible) is seen
+        w.close()
+
+
+def test_observation_comes_from_the_image_not_the_projection(default_world, monkeypatch):
+    """Shifting the camera's projection by 100 px moves v_true but not v (no leak)."""
+    arm, cam, w = default_world
+    q = sample_joint_configurations(arm, 48, seed=5)
+    v_ref = w.reset(q).v.clone()
+    orig = cam.ee_pixels_and_velocity
+
+    def shifted(arm_, q_, qd_):
+        v, vd, vis = orig(arm_, q_, qd_)
+        return v + 100.0, vd, vis
+
+    monkeypatch.setattr(cam, "ee_pixels_and_velocity", shifted)
+    obs = w.reset(q)
+    assert torch.equal(obs.v, v_ref)
+    assert float((obs.v_true - obs.v).abs().min()) > 90.0
+
+
+def test_camera_period_visible_and_finite_difference_vd():
+    """camera_period=5: frames at steps 0, 5, 10; visible needs two successive detections (none
+    at reset); vd = (v_k - v_{k-5}) / (5 dt); between frames visible is False and v is held."""
+    arm = _arm("default")
+    cam = default_camera(arm)
+    w = MujocoWorld(arm, cam, batch_shape=(2,), camera_period=5, render_scale=0.5, marker_radius=0.02)
+    obs = w.reset(torch.tensor([[0.1, 0.2], [-0.3, 0.5]], dtype=torch.float64))
+    assert not obs.visible.any()
+    v_prev = obs.v.clone()
+    tau = torch.tensor([[3.0, 1.0], [-2.0, 0.5]], dtype=torch.float64)
+    for k in range(1, 11):
+        obs = w.step(tau)
+        if k % 5:
+            assert not obs.visible.any() and torch.equal(obs.v, v_prev)
+        else:
+            assert obs.visible.all()
+            torch.testing.assert_close(obs.vd, (obs.v - v_prev) / (5 * w.dt))
+            v_prev = obs.v.clone()
+
+
+def test_state_round_trip_reproduces_observations():
+    arm = _arm("default")
+    w = MujocoWorld(arm, default_camera(arm), batch_shape=(2,), camera_period=2, render_scale=0.5,
+                    marker_radius=0.02)
+    w.reset(torch.tensor([0.2, -0.2], dtype=torch.float64))
+    tau = torch.tensor([1.0, -0.5], dtype=torch.float64)
+    for _ in range(3):
+        w.step(tau)
+    state = w.get_state()
+    first = [w.step(tau) for _ in range(4)]
+    w.set_state(state)
+    again = [w.step(tau) for _ in range(4)]
+    for a, b in zip(first, again):
+        assert torch.equal(a.q_true, b.q_true) and torch.equal(a.v, b.v) and torch.equal(a.vd, b.vd)
+        assert torch.equal(a.visible, b.visible)
+
+
+# ---------------------------------------------------------------------------- errors
+def test_bad_arguments_are_one_line():
+    arm = _arm("default")
+    cases = [
+        (dict(joint_limits="soft"), ValueError, "joint_limits"),
+        (dict(render_scale=0.0), ValueError, "render_scale"),
+        (dict(marker_radius=0.01, link_radius=0.02), ValueError, "link_radius"),
+        (dict(camera=object()), TypeError, "camera"),
+        (dict(integrator="implicit"), ValueError, "integrator"),
+    ]
+    for kw, exc, word in cases:
+        with pytest.raises(exc) as info:
+            MujocoWorld(arm, **kw)
+        assert word in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(ValueError, match="tau has shape"):
+        MujocoWorld(arm).step(torch.zeros(3, dtype=torch.float64))
+
+
+def test_payload_is_refused():
+    arm = _arm("default")
+    w = MujocoWorld(arm)
+    arm.add_payload(0.5)
+    with pytest.raises(ValueError, match="payload"):
+        w.step(torch.zeros(2, dtype=torch.float64))
+    with pytest.raises(ValueError, match="payload"):
+        MujocoWorld(arm)
+
+
+def test_missing_gl_backend_is_one_line():
+    """A GL backend whose library is missing (OSMesa here) gives a one-line error naming
+    MUJOCO_GL and the fix; checked in a subprocess so this process keeps its EGL context."""
+    import ctypes.util
+    if ctypes.util.find_library("OSMesa"):
+        pytest.skip("OSMesa is installed here: MUJOCO_GL=osmesa would render")
+    code = ("from torch_aif.robot import DEFAULT_URDF, Arm, default_camera\n"
+            "from torch_aif.sim.mujoco_world import MujocoWorld\n"
+            "arm = Arm.from_urdf(DEFAULT_URDF)\n"
+            "try:\n    MujocoWorld(arm, default_camera(arm))\n    print('RENDERED')\n"
+            "except (RuntimeError, ImportError) as e:\n    print('ERROR', repr(str(e)))\n")
+    env = dict(os.environ, MUJOCO_GL="osmesa")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    line = out.stdout.strip().splitlines()[-1]
+    assert line.startswith("ERROR") and "MUJOCO_GL='osmesa'" in line and "\\n" not in line, out.stdout + out.stderr
+    assert "egl" in line  # the fix is named
