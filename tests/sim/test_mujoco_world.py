@@ -298,3 +298,22 @@ def test_missing_gl_backend_is_one_line():
     line = out.stdout.strip().splitlines()[-1]
     assert line.startswith("ERROR") and "MUJOCO_GL='osmesa'" in line and "\\n" not in line, out.stdout + out.stderr
     assert "egl" in line  # the fix is named
+
+
+# ---------------------------------------------------------------------------- config wiring
+def test_config_sim_mujoco_builds_the_world():
+    from torch_aif.experiments.build import build_arm, build_sim
+    from torch_aif.experiments.config import ConfigError, compose
+    cfg = compose("paper", ["sim=mujoco"])
+    arm, cam = build_arm(cfg.robot)
+    w = build_sim(cfg.sim, arm, cam, (2,), 0)
+    assert isinstance(w, MujocoWorld) and (w.renderer.width, w.renderer.height) == (320, 240)
+    assert w.camera_period == 10 and w.integrator == "semi_implicit_euler"
+    assert type(build_sim(compose("paper", []).sim, arm, cam, (2,), 0)) is Simulator
+    for ov, key in ((["sim=mujoco", "sim.mujoco.render_scale=0"], "sim.mujoco.render_scale"),
+                    (["sim=mujoco", "sim.mujoco.colour=1"], "sim.mujoco.colour"),
+                    (["sim.joint_limits=mujoco"], "sim.joint_limits"),
+                    (["sim.engine=bullet"], "sim.engine")):
+        with pytest.raises(ConfigError) as info:
+            compose("paper", ov)
+        assert str(info.value).startswith(key) and "\n" not in str(info.value)

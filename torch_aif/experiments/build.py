@@ -128,16 +128,27 @@ def camera_size(camera) -> tuple[int, int]:
 
 
 def build_sim(sim_cfg, arm, camera, batch_shape, seed: int, prefix: str = "sim."):
-    from torch_aif.sim import SensorNoise, Simulator
+    """The world of ``sim_cfg.engine``: ``builtin`` -> :class:`torch_aif.sim.Simulator`,
+    ``mujoco`` -> :class:`torch_aif.sim.MujocoWorld` (same interface; ``sim.mujoco.*`` options)."""
+    from torch_aif.sim import MujocoWorld, SensorNoise, Simulator
     n = sim_cfg.noise
+    engine = getattr(sim_cfg, "engine", "builtin")
+    kw = {}
+    if engine == "mujoco":
+        mj = sim_cfg.mujoco
+        kw = dict(render_scale=float(mj.render_scale), marker_radius=float(mj.marker_radius),
+                  link_radius=float(mj.link_radius), min_marker_area=float(mj.min_marker_area))
+    world = MujocoWorld if engine == "mujoco" else Simulator
     try:
-        return Simulator(arm, camera, batch_shape=tuple(batch_shape), dt=float(sim_cfg.dt),
-                         integrator=sim_cfg.integrator,
-                         noise=SensorNoise(q=float(n.q), qd=float(n.qd), v=float(n.v), vd=float(n.vd),
-                                           glitch_rate=float(n.glitch_rate),
-                                           glitch_scale=float(n.glitch_scale)),
-                         camera_period=int(sim_cfg.camera_period), joint_limits=sim_cfg.joint_limits,
-                         seed=int(seed if sim_cfg.seed is None else sim_cfg.seed))
+        return world(arm, camera, batch_shape=tuple(batch_shape), dt=float(sim_cfg.dt),
+                     integrator=sim_cfg.integrator,
+                     noise=SensorNoise(q=float(n.q), qd=float(n.qd), v=float(n.v), vd=float(n.vd),
+                                       glitch_rate=float(n.glitch_rate),
+                                       glitch_scale=float(n.glitch_scale)),
+                     camera_period=int(sim_cfg.camera_period), joint_limits=sim_cfg.joint_limits,
+                     seed=int(seed if sim_cfg.seed is None else sim_cfg.seed), **kw)
+    except (ImportError, RuntimeError) as e:  # no mujoco package / no GL backend: one line each
+        raise ConfigError(f"{prefix}engine: {_msg(e)}") from None
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{prefix.rstrip('.')}: {_msg(e)}") from None
 

@@ -284,18 +284,48 @@ class NoiseConfig:
 
 
 @dataclass
+class MujocoSimConfig:
+    """The MuJoCo world's own settings (``torch_aif.sim.MujocoWorld``; used when ``engine=mujoco``)."""
+    render_scale: float = 0.5                # render at this fraction of the camera's width x height
+    marker_radius: float = 0.02              # m: the magenta sphere at the end-effector
+    link_radius: float = 0.01                # m: the capsule skeleton (< marker_radius)
+    min_marker_area: float = 3.0             # render pixels the detector needs
+
+    def check(self, prefix: str) -> None:
+        gt0(prefix, "render_scale", self.render_scale)
+        if self.render_scale > 4:
+            raise ConfigError(f"{prefix}render_scale: must be <= 4, got {self.render_scale!r}")
+        gt0(prefix, "marker_radius", self.marker_radius)
+        gt0(prefix, "link_radius", self.link_radius)
+        if self.link_radius >= self.marker_radius:
+            raise ConfigError(f"{prefix}link_radius: must be < marker_radius ({self.marker_radius}), "
+                              f"got {self.link_radius!r}")
+        gt0(prefix, "min_marker_area", self.min_marker_area)
+
+
+SIM_ENGINES = ("builtin", "mujoco")
+JOINT_LIMITS = {"builtin": ("clamp", "none"), "mujoco": ("clamp", "none", "mujoco")}
+
+
+@dataclass
 class SimConfig:
+    engine: str = "builtin"                  # builtin (torch_aif.sim.Simulator) | mujoco (MujocoWorld)
     dt: float = 1e-3
     integrator: str = "rk4"
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     camera_period: int = 1                   # camera sample every k steps
-    joint_limits: str = "clamp"
+    joint_limits: str = "clamp"              # clamp | none; engine=mujoco also: mujoco (its soft limits)
     seed: Optional[int] = None               # null = the run's seed
+    mujoco: MujocoSimConfig = field(default_factory=MujocoSimConfig)
 
     def check(self, prefix: str) -> None:
+        one_of(prefix, "engine", self.engine, SIM_ENGINES)
         gt0(prefix, "dt", self.dt)
         one_of(prefix, "integrator", self.integrator, INTEGRATORS)
         ge(prefix, "camera_period", self.camera_period, 1)
+        one_of(prefix, "joint_limits", self.joint_limits, JOINT_LIMITS[self.engine])
+        if self.engine == "mujoco":
+            self.mujoco.check(f"{prefix}mujoco.")
 
 
 @dataclass
