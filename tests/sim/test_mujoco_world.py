@@ -154,7 +154,8 @@ def test_detector_matches_pinhole_projection(default_world):
     w.reset(q)
     v_true, in_image = cam.ee_pixels(arm, q)
     uv, area, found = detect_marker(w.images)
-    v = torch.as_tensor(uv) / w.render_scale
+    v = torch.as_tensor(uv) / w.render_scale  # a centred camera: render pixels = render_scale x camera pixels
+    torch.testing.assert_close(v, torch.as_tensor(w.render_geometry.to_camera(uv)), rtol=0, atol=1e-9)
     full = torch.as_tensor(_fully_visible(w, q) & found) & in_image
     assert int(full.sum()) >= 24
     err = (v - v_true)[full]
@@ -164,8 +165,9 @@ def test_detector_matches_pinhole_projection(default_world):
 
 
 def test_detector_with_off_centre_intrinsics():
-    """fx != fy and a shifted principal point go through MuJoCo's intrinsic camera; the detector
-    still agrees with the projection (a wrong sign or scale would be tens of pixels off)."""
+    """fx != fy and a shifted principal point (rendered on a larger symmetric image, detections
+    mapped back): the detector still agrees with the projection (a wrong sign or scale would be
+    tens of pixels off)."""
     arm = _arm("default")
     cam = PinholeCamera.looking_at([0.2, -1.6, 1.0], [0.15, 0.0, 0.6], fx=300.0, fy=340.0, cx=180.0,
                                    cy=110.0, width=320, height=240)
@@ -176,7 +178,9 @@ def test_detector_with_off_centre_intrinsics():
     v_true, in_image = cam.ee_pixels(arm, q)
     ok = torch.as_tensor(_fully_visible(w, q) & found) & in_image
     assert int(ok.sum()) >= 6
-    err = (torch.as_tensor(uv) - v_true)[ok]
+    # f = fy = 340 render px: width = 2 f max(cx, W - cx) / fx = 408, height = 2 max(cy, H - cy) = 260
+    assert (w.renderer.width, w.renderer.height) == (408, 260)
+    err = (torch.as_tensor(w.render_geometry.to_camera(uv)) - v_true)[ok]
     assert float(err.pow(2).sum(-1).mean().sqrt()) < 0.5
 
 
@@ -293,7 +297,8 @@ def test_missing_gl_backend_is_one_line():
             "arm = Arm.from_urdf(DEFAULT_URDF)\n"
             "try:\n    MujocoWorld(arm, default_camera(arm))\n    print('RENDERED')\n"
             "except (RuntimeError, ImportError) as e:\n    print('ERROR', repr(str(e)))\n")
-    env = dict(os.environ, MUJOCO_GL="osmesa")
+    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}  # mujoco.egl set it here
+    env["MUJOCO_GL"] = "osmesa"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     line = out.stdout.strip().splitlines()[-1]
     assert line.startswith("ERROR") and "MUJOCO_GL='osmesa'" in line and "\\n" not in line, out.stdout + out.stderr
@@ -308,6 +313,7 @@ def test_config_sim_mujoco_builds_the_world():
     arm, cam = build_arm(cfg.robot)
     w = build_sim(cfg.sim, arm, cam, (2,), 0)
     assert isinstance(w, MujocoWorld) and (w.renderer.width, w.renderer.height) == (320, 240)
+    assert w.render_geometry.focal == 250.0
     assert w.camera_period == 10 and w.integrator == "semi_implicit_euler"
     assert type(build_sim(compose("paper", []).sim, arm, cam, (2,), 0)) is Simulator
     for ov, key in ((["sim=mujoco", "sim.mujoco.render_scale=0"], "sim.mujoco.render_scale"),

@@ -30,9 +30,9 @@ MODEL (what is added to MuJoCo's URDF import, ``fusestatic="false"`` so every li
       ``min(r, b) > g`` (checked when the model is built).
     * camera: ``R_mj = R_cv diag(1, -1, -1)`` (MuJoCo cameras look down ``-z`` with ``y`` up; the
       optical frame looks down ``+z`` with ``y`` down); a camera on a moving link rides on that
-      link's body with the offset ``T_frame_cam``. ``fovy = 2 atan(H / (2 fy))``; cameras with
-      ``fx != fy`` or an off-centre principal point use MuJoCo's intrinsic camera
-      (``sensorsize``, ``focalpixel``, ``principalpixel``, ``resolution``).
+      link's body with the offset ``T_frame_cam``. MuJoCo renders square pixels around the optical
+      axis (``fovy``); any ``fx, fy, cx, cy`` is rendered on a slightly larger symmetric image and
+      the detections mapped back exactly (:class:`RenderGeometry`).
     * lights: the headlight and one directional light from above.
 
 INTEGRATORS
@@ -65,7 +65,8 @@ CAMERA AND DETECTOR
     image (a blob touching the border is rejected: its centroid would be biased) and when the arm
     hides it. A partly hidden marker still counts once at least ``min_marker_area`` render pixels
     of it are seen; its centroid is then biased towards the visible part (detection error "as it
-    comes"). Detections are mapped to the camera's pixel units by ``1 / render_scale``.
+    comes"). Detections are mapped to the camera's pixel units by :meth:`RenderGeometry.to_camera`
+    (``1 / render_scale`` for a centred camera), and a blob must lie inside the camera's image.
 
 The remaining ground-truth fields are those of :class:`~torch_aif.sim.Simulator`: ``qdd_true`` is
 ``arm.forward_dynamics`` (MuJoCo's acceleration agrees with it to ~1e-9 relative where no limit
@@ -81,6 +82,7 @@ import math
 import os
 import sys
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
@@ -89,7 +91,7 @@ from torch import Tensor
 
 from .simulator import SensorNoise, Simulator
 
-__all__ = ["MujocoWorld", "detect_marker", "build_mujoco_model", "import_mujoco", "MARKER_RGBA",
+__all__ = ["MujocoWorld", "detect_marker", "build_mujoco_model", "render_geometry", "RenderGeometry", "import_mujoco", "MARKER_RGBA",
            "JOINT_LIMIT_MODES_MUJOCO"]
 
 #: the marker's colour; the detector keys on ``min(R, B) - G``
@@ -112,7 +114,10 @@ def import_mujoco():
     try:
         import mujoco
     except ImportError as e:
-        raise ImportError(f"the MuJoCo world needs the mujoco package: pip install \"torch_aif[mujoco]\" ({e})") from None
+        if e.name == "mujoco":
+            raise ImportError(f"the MuJoCo world needs the mujoco package: pip install \"torch_aif[mujoco]\" ({e})") from None
+        raise ImportError(f"MuJoCo could not load its GL backend MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} ({e}); "
+                          "use MUJOCO_GL=egl with EGL installed (apt install libegl1)") from None
     except RuntimeError as e:  # e.g. an unknown MUJOCO_GL value
         raise RuntimeError(f"MuJoCo could not start with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} "
                            f"({str(e).strip()}); use MUJOCO_GL=egl (or osmesa, glfw)") from None
@@ -145,6 +150,51 @@ def _camera_pose_mj(T_cv) -> tuple[list, list]:
     T = np.asarray(T_cv, dtype=np.float64)
     R_mj = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
     return T[:3, 3].tolist(), _mat_to_quat(R_mj)
+
+
+@dataclass(frozen=True)
+class RenderGeometry:
+    """The rendered image of a pinhole camera and the map from its pixels to the camera's.
+
+    MuJoCo renders square pixels with the principal point at the image centre (``fovy``; its
+    intrinsic-camera attributes changed sign conventions between releases, so they are not used).
+    A camera ``(fx, fy, cx, cy, W, H)`` is rendered with focal ``f = render_scale * fy`` render
+    pixels on a ``width x height`` image centred on the optical axis and just large enough to hold
+    the camera's image: ``width = ceil(2 f max(cx, W - cx) / fx)``, ``height = ceil(2 f max(cy, H - cy) / fy)``,
+    ``fovy = 2 atan(height / (2 f))``. A render pixel ``(u_r, v_r)`` is the camera pixel
+    ``u = cx + (u_r - width / 2) fx / f``, ``v = cy + (v_r - height / 2) fy / f`` (affine, so a
+    weighted centroid maps exactly). A centred camera with ``fx = fy`` renders exactly
+    ``render_scale * (W, H)`` (rounded up).
+    """
+    width: int
+    height: int
+    focal: float
+    fovy: float
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    W: int
+    H: int
+
+    def to_camera(self, uv):
+        """Render pixels (..., 2) -> camera pixels (..., 2) (numpy)."""
+        uv = np.asarray(uv, dtype=np.float64)
+        u = self.cx + (uv[..., 0] - self.width / 2.0) * self.fx / self.focal
+        v = self.cy + (uv[..., 1] - self.height / 2.0) * self.fy / self.focal
+        return np.stack([u, v], -1)
+
+
+def render_geometry(camera, render_scale: float) -> RenderGeometry:
+    """:class:`RenderGeometry` of ``camera`` rendered at ``render_scale`` (see there)."""
+    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+    W, H = int(camera.width), int(camera.height)
+    f = float(render_scale) * fy
+    # the small tolerance keeps a centred camera at exactly render_scale * (W, H)
+    width = max(1, math.ceil(2.0 * f * max(cx, W - cx) / fx - 1e-9))
+    height = max(1, math.ceil(2.0 * f * max(cy, H - cy) / fy - 1e-9))
+    fovy = math.degrees(2.0 * math.atan(height / (2.0 * f)))
+    return RenderGeometry(width, height, f, fovy, fx, fy, cx, cy, W, H)
 
 
 def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, marker_radius: float = 0.015,
@@ -201,8 +251,11 @@ def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, m
     spec.body(chain.ee_link).add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[marker_radius, 0, 0],
                                       rgba=MARKER_RGBA, material=mat.name, contype=0, conaffinity=0,
                                       group=MARKER_GROUP, name="aif_marker")
+    # a directional light without shadows (a shadow map costs ~10x the frame in software GL)
+    kind = (dict(type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL) if hasattr(mujoco, "mjtLightType")
+            else dict(directional=True))  # MuJoCo < 3.3.3
     spec.worldbody.add_light(name="aif_sun", pos=[0, 0, 5], dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.5],
-                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)
+                             castshadow=False, **kind)
 
     # motors: tau = ctrl; the project's torque limit is applied by the simulator and by ctrlrange
     for j in chain.joints:
@@ -210,30 +263,20 @@ def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, m
         spec.add_actuator(name=f"aif_motor_{j.name}", target=j.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
 
     if camera is not None:
-        W, H = int(camera.width), int(camera.height)
-        w, h = max(1, round(render_scale * W)), max(1, round(render_scale * H))
+        g = render_geometry(camera, render_scale)
         if camera.frame_name is None:
             parent, T = spec.worldbody, camera.T_world_cam
         else:
             parent, T = spec.body(camera.frame_name), camera.T_frame_cam
         pos, quat = _camera_pose_mj(T.detach().double().cpu().numpy())
-        cam = parent.add_camera(name="aif_camera", pos=pos, quat=quat)
-        fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
-        if fx == fy and cx == W / 2 and cy == H / 2:
-            cam.fovy = math.degrees(2.0 * math.atan(H / (2.0 * fy)))
-        else:  # MuJoCo's intrinsic camera: sensor of W x H "pixels" of size 1
-            cam.sensor_size = [float(W), float(H)]
-            cam.resolution = [float(W), float(H)]
-            cam.focal_pixel = [fx, fy]
-            # MuJoCo moves the image by minus this offset (measured; the off-centre test checks it)
-            cam.principal_pixel = [W / 2.0 - cx, H / 2.0 - cy]
-        spec.visual.global_.offwidth = max(int(spec.visual.global_.offwidth), w)
-        spec.visual.global_.offheight = max(int(spec.visual.global_.offheight), h)
+        parent.add_camera(name="aif_camera", pos=pos, quat=quat, fovy=g.fovy)
+        spec.visual.global_.offwidth = max(int(spec.visual.global_.offwidth), g.width)
+        spec.visual.global_.offheight = max(int(spec.visual.global_.offheight), g.height)
     return spec
 
 
 # ============================================================================ the detector
-def detect_marker(images, min_area: float = 3.0, threshold: float = 0.1):
+def detect_marker(images, min_area: float = 3.0, threshold: float = 0.1, return_box: bool = False):
     """Sub-pixel centroid of the magenta marker in RGB images, vectorised over the batch.
 
     Each pixel gets the weight ``w = clip((min(R, B) - G) / 255, 0, 1)``, zeroed below
@@ -246,7 +289,9 @@ def detect_marker(images, min_area: float = 3.0, threshold: float = 0.1):
     Returns:
         ``uv`` (N, 2) float64 numpy ``(sum w u, sum w v) / sum w`` (0 where nothing is found),
         ``area`` (N,) ``sum w`` [px], ``found`` (N,) bool: ``area >= min_area`` and no weight on
-        the image border (a marker cut by the border has a biased centroid).
+        the image border (a marker cut by the border has a biased centroid); with
+        ``return_box`` also ``box`` (N, 4) ``(u_min, v_min, u_max, v_max)``, the pixel edges
+        around every pixel with weight (zeros where nothing is found).
     """
     img = images.cpu().numpy() if torch.is_tensor(images) else np.asarray(images)
     if img.ndim != 4 or img.shape[-1] != 3 or img.dtype != np.uint8:
@@ -261,7 +306,17 @@ def detect_marker(images, min_area: float = 3.0, threshold: float = 0.1):
     v = w.sum(2) @ (np.arange(H) + 0.5) / safe
     border = (w[:, 0, :].any(-1) | w[:, -1, :].any(-1) | w[:, :, 0].any(-1) | w[:, :, -1].any(-1))
     found = (area >= min_area) & ~border
-    return np.stack([u, v], -1), area, found
+    uv = np.stack([u, v], -1)
+    if not return_box:
+        return uv, area, found
+    cols, rows = w.any(1), w.any(2)                      # (N, W), (N, H)
+    box = np.zeros((N, 4))
+    any_ = area > 0
+    box[any_, 0] = cols[any_].argmax(-1)
+    box[any_, 1] = rows[any_].argmax(-1)
+    box[any_, 2] = W - cols[any_, ::-1].argmax(-1)
+    box[any_, 3] = H - rows[any_, ::-1].argmax(-1)
+    return uv, area, found, box
 
 
 # ============================================================================ the world
@@ -367,10 +422,10 @@ class MujocoWorld(Simulator):
         self.images = None
         if camera is not None:
             self._cam_id = m.camera("aif_camera").id
-            w = max(1, round(self.render_scale * int(camera.width)))
-            h = max(1, round(self.render_scale * int(camera.height)))
+            self.render_geometry = render_geometry(camera, self.render_scale)
             try:
-                self.renderer = mujoco.Renderer(m, height=h, width=w)
+                self.renderer = mujoco.Renderer(m, height=self.render_geometry.height,
+                                                width=self.render_geometry.width)
             except Exception as e:
                 import torch_aif
                 late = _GL_CHOSEN_BEFORE or torch_aif._MUJOCO_GL_LATE
@@ -478,8 +533,12 @@ class MujocoWorld(Simulator):
         self._v_true, self._vd_true = v_true.detach(), vd_true.detach()
         # the observation: detections in the rendered image
         self.images = self.render(q)
-        uv, area, found = detect_marker(self.images, self.min_marker_area)
-        pix = torch.as_tensor(uv / self.render_scale, device=self.device).to(self.dtype).reshape(self.batch_shape + (2,))
+        uv, area, found, box = detect_marker(self.images, self.min_marker_area, return_box=True)
+        g = self.render_geometry
+        lo, hi = g.to_camera(box[:, :2]), g.to_camera(box[:, 2:])
+        # the blob must lie inside the camera's image (the render may be larger, see RenderGeometry)
+        found = found & (lo >= 0).all(-1) & (hi[:, 0] <= g.W) & (hi[:, 1] <= g.H)
+        pix = torch.as_tensor(g.to_camera(uv), device=self.device).to(self.dtype).reshape(self.batch_shape + (2,))
         found = torch.as_tensor(found, device=self.device).reshape(self.batch_shape)
         self.marker_area = area.reshape(self.batch_shape)
         period = self.camera_period * self.dt
