@@ -40,6 +40,21 @@ def _arm(name, dtype=torch.float64):
         pytest.skip(str(e))
 
 
+def _gl_error():
+    """None when an offscreen renderer can be made here, else the world's one-line error."""
+    arm = Arm.from_urdf(DEFAULT_URDF)
+    try:
+        MujocoWorld(arm, default_camera(arm), render_scale=0.1).close()
+    except RuntimeError as e:
+        return str(e)
+    return None
+
+
+_GL_ERROR = _gl_error()
+#: rendering tests need an OpenGL backend (EGL here); without one they skip, naming why
+needs_gl = pytest.mark.skipif(_GL_ERROR is not None, reason=f"no offscreen GL: {_GL_ERROR}")
+
+
 @pytest.fixture(scope="module")
 def default_world():
     arm = Arm.from_urdf(DEFAULT_URDF)
@@ -146,6 +161,7 @@ def _fully_visible(world, q):
     return (area_all >= 0.99 * area_alone) & found_alone
 
 
+@needs_gl
 def test_detector_matches_pinhole_projection(default_world):
     """Default arm and camera rendered at 320x240: the detected marker centre agrees with the
     pinhole projection of the end-effector to < 0.5 px RMS (camera pixels) where it is fully seen."""
@@ -164,6 +180,7 @@ def test_detector_matches_pinhole_projection(default_world):
     assert torch.equal(torch.as_tensor(found), in_image)  # the default camera sees every sample
 
 
+@needs_gl
 def test_detector_with_off_centre_intrinsics():
     """fx != fy and a shifted principal point (rendered on a larger symmetric image, detections
     mapped back): the detector still agrees with the projection (a wrong sign or scale would be
@@ -184,6 +201,7 @@ def test_detector_with_off_centre_intrinsics():
     assert float(err.pow(2).sum(-1).mean().sqrt()) < 0.5
 
 
+@needs_gl
 def test_occluded_marker_is_not_visible():
     """A camera behind the elbow looking down the forearm at the marker: the projection is in the
     image, but the arm hides the marker, so visible is False; from the other side it is seen."""
@@ -204,6 +222,7 @@ def test_occluded_marker_is_not_visible():
         w.close()
 
 
+@needs_gl
 def test_observation_comes_from_the_image_not_the_projection(default_world, monkeypatch):
     """Shifting the camera's projection by 100 px moves v_true but not v (no leak)."""
     arm, cam, w = default_world
@@ -221,6 +240,7 @@ def test_observation_comes_from_the_image_not_the_projection(default_world, monk
     assert float((obs.v_true - obs.v).abs().min()) > 90.0
 
 
+@needs_gl
 def test_camera_period_visible_and_finite_difference_vd():
     """camera_period=5: frames at steps 0, 5, 10; visible needs two successive detections (none
     at reset); vd = (v_k - v_{k-5}) / (5 dt); between frames visible is False and v is held."""
@@ -241,6 +261,7 @@ def test_camera_period_visible_and_finite_difference_vd():
             v_prev = obs.v.clone()
 
 
+@needs_gl
 def test_state_round_trip_reproduces_observations():
     arm = _arm("default")
     w = MujocoWorld(arm, default_camera(arm), batch_shape=(2,), camera_period=2, render_scale=0.5,
@@ -306,6 +327,7 @@ def test_missing_gl_backend_is_one_line():
 
 
 # ---------------------------------------------------------------------------- config wiring
+@needs_gl
 def test_config_sim_mujoco_builds_the_world():
     from torch_aif.experiments.build import build_arm, build_sim
     from torch_aif.experiments.config import ConfigError, compose
