@@ -345,3 +345,47 @@ def test_config_sim_mujoco_builds_the_world():
         with pytest.raises(ConfigError) as info:
             compose("paper", ov)
         assert str(info.value).startswith(key) and "\n" not in str(info.value)
+
+
+# ---------------------------------------------------------------------------- pictures
+@needs_gl
+def test_camera_frames_annotate_and_write_a_gif(tmp_path):
+    from PIL import Image
+
+    from torch_aif.sim.mujoco_world import CameraFrames
+    arm = _arm("default")
+    w = MujocoWorld(arm, default_camera(arm), batch_shape=(2,), camera_period=5, render_scale=0.5,
+                    marker_radius=0.02)
+    frames = CameraFrames(w, period=0.01)
+    assert frames.every == 10
+    obs = w.reset(torch.tensor([0.2, -0.3], dtype=torch.float64))
+    v_hat = obs.v_true + 30.0  # a prediction 30 px off, drawn in cyan
+    for k in range(1, 31):
+        obs = w.step(torch.zeros(2, 2, dtype=torch.float64))
+        if frames.due(k):
+            img = frames.record(obs, v_hat)
+    assert len(frames.frames) == 3
+    uv = w.render_geometry.to_render(obs.v[0].numpy())
+    c, r = int(uv[0]), int(uv[1])
+    assert tuple(img[r, c + 3]) == CameraFrames.GREEN  # the detection's cross (visible)
+    uh = w.render_geometry.to_render(v_hat[0].numpy())
+    assert tuple(img[int(uh[1]), int(uh[0]) + 3]) == CameraFrames.CYAN
+    path = frames.write_gif(tmp_path / "camera.gif")
+    with Image.open(path) as gif:
+        assert gif.n_frames == 3 and gif.size == (320, 240)
+
+
+@needs_gl
+def test_reach_on_mujoco_writes_camera_gif(tmp_path):
+    """reach sim=mujoco end to end (analytic models, 0.1 s): metrics, and camera.gif of arm 0."""
+    import json
+    from pathlib import Path
+
+    from torch_aif.experiments import cli
+    from torch_aif.experiments.reach import run_reach
+    argv = [f"out_dir={tmp_path}", "name=mj", "sim=mujoco", "predictor=analytic", "duration=0.1",
+            "goal.n_random=1", "progress=false", "figures=false"]
+    assert cli.main("reach", run_reach, argv) == 0
+    d = Path(tmp_path) / "reach" / "mj"
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["n_goals"] == 2 and (d / "camera.gif").is_file()

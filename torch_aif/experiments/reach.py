@@ -209,6 +209,11 @@ def run_reach(cfg, run_dir=None) -> dict:
             online.load_state_dict(ckpt["online"])
             torch.set_rng_state(ckpt["torch_rng"])
     run.open_writer(k)
+    # the MuJoCo world's camera: arm 0's frames (detection, g_v(mu)) to tensorboard and camera.gif
+    frames = None
+    if getattr(sim, "renderer", None) is not None:
+        from torch_aif.sim.mujoco_world import CameraFrames
+        frames = CameraFrames(sim, period=0.05)
 
     def error(o):
         if kind == "joint":
@@ -225,6 +230,9 @@ def run_reach(cfg, run_dir=None) -> dict:
             if online is not None and online.step(obs) is not None:
                 run.scalars(k, online.last_stats)
             t_acc += time.perf_counter() - t0
+            if frames is not None and frames.due(k):
+                with torch.no_grad():
+                    frames.record(obs, g_v(agent.belief.mu[:1]), run.writer, k)
             err = error(obs).detach().cpu().double()
             inside = err < tol
             t_in = torch.where(inside & (t_in < 0), torch.full_like(t_in, obs.t), t_in)
@@ -258,6 +266,8 @@ def run_reach(cfg, run_dir=None) -> dict:
                 run.save(state)
             bar.update(1)
 
+    if frames is not None:
+        frames.write_gif(run.dir / "camera.gif")
     final_err = error(obs).detach().cpu().double()
     success = final_err < tol
     reached_t = t_in[success]

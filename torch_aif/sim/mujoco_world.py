@@ -91,7 +91,7 @@ from torch import Tensor
 
 from .simulator import SensorNoise, Simulator
 
-__all__ = ["MujocoWorld", "detect_marker", "build_mujoco_model", "render_geometry", "RenderGeometry", "import_mujoco", "MARKER_RGBA",
+__all__ = ["MujocoWorld", "CameraFrames", "draw_cross", "detect_marker", "build_mujoco_model", "render_geometry", "RenderGeometry", "import_mujoco", "MARKER_RGBA",
            "JOINT_LIMIT_MODES_MUJOCO"]
 
 #: the marker's colour; the detector keys on ``min(R, B) - G``
@@ -176,6 +176,13 @@ class RenderGeometry:
     cy: float
     W: int
     H: int
+
+    def to_render(self, uv):
+        """Camera pixels (..., 2) -> render pixels (..., 2), the inverse of :meth:`to_camera`."""
+        uv = np.asarray(uv, dtype=np.float64)
+        u = self.width / 2.0 + (uv[..., 0] - self.cx) * self.focal / self.fx
+        v = self.height / 2.0 + (uv[..., 1] - self.cy) * self.focal / self.fy
+        return np.stack([u, v], -1)
 
     def to_camera(self, uv):
         """Render pixels (..., 2) -> camera pixels (..., 2) (numpy)."""
@@ -563,3 +570,68 @@ class MujocoWorld(Simulator):
         super().set_state(state)
         prev = state.get("det_prev")
         self._det_prev = None if prev is None else (prev[0].to(self.dtype).clone(), prev[1].clone())
+
+
+# ============================================================================ pictures
+def draw_cross(image: np.ndarray, uv, rgb, half: int = 4) -> None:
+    """Draw a ``+`` of half-size ``half`` px centred on render pixel ``uv`` (2,) into ``image``
+    (h, w, 3) uint8, in place; parts outside the image are clipped."""
+    h, w = image.shape[:2]
+    if not np.all(np.isfinite(uv)):
+        return
+    c, r = int(math.floor(uv[0])), int(math.floor(uv[1]))
+    if 0 <= r < h:
+        image[r, max(0, c - half):max(0, min(w, c + half + 1))] = rgb
+    if 0 <= c < w:
+        image[max(0, r - half):max(0, min(h, r + half + 1)), c] = rgb
+
+
+class CameraFrames:
+    """Camera frames of one arm of a :class:`MujocoWorld`, annotated, for tensorboard and a GIF.
+
+    Every ``period`` s of simulated time (at camera samples) :meth:`record` copies arm
+    ``index``'s last rendered frame and draws the detection ``v`` (green ``+``; red when
+    ``visible`` is False) and the agent's prediction ``g_v(mu)`` (cyan ``+``), both given in
+    camera pixels. At most ``max_frames`` are kept (the first ones). :meth:`write_gif` writes them
+    with Pillow (already installed with matplotlib).
+    """
+
+    GREEN, RED, CYAN = (0, 220, 0), (230, 30, 30), (0, 220, 230)
+
+    def __init__(self, world: "MujocoWorld", period: float = 0.05, index: int = 0, max_frames: int = 200):
+        if world.renderer is None:
+            raise ValueError("CameraFrames: the world has no camera")
+        self.world, self.index, self.max_frames = world, int(index), int(max_frames)
+        self.every = max(world.camera_period, world.camera_period * round(period / (world.dt * world.camera_period)))
+        self.frames: list = []
+
+    def due(self, step: int) -> bool:
+        """True at the steps :meth:`record` should be called (a camera sample every ``period``)."""
+        return step % self.every == 0 and len(self.frames) < self.max_frames
+
+    def record(self, obs, v_hat=None, writer=None, step: int = 0) -> np.ndarray:
+        """Annotate and keep the current frame ((h, w, 3) uint8, returned); ``v_hat`` (*B, 2) or
+        (2,) camera pixels; ``writer``: a tensorboard ``SummaryWriter`` (tag ``camera/frame``)."""
+        w, i = self.world, self.index
+        img = w.images[i].copy()
+        g = w.render_geometry
+        v = obs.v.detach().reshape(-1, 2)[i].cpu().numpy()
+        seen = bool(obs.visible.reshape(-1)[i])
+        draw_cross(img, g.to_render(v), self.GREEN if seen else self.RED)
+        if v_hat is not None:
+            vh = v_hat.detach().reshape(-1, 2)
+            draw_cross(img, g.to_render(vh[min(i, vh.shape[0] - 1)].cpu().numpy()), self.CYAN)
+        self.frames.append(img)
+        if writer is not None:
+            writer.add_image("camera/frame", img, step, dataformats="HWC")
+        return img
+
+    def write_gif(self, path, fps: float | None = None) -> Optional[str]:
+        """Write the kept frames as an animated GIF (real time by default); ``None`` if none."""
+        if not self.frames:
+            return None
+        from PIL import Image
+        fps = 1.0 / (self.every * self.world.dt) if fps is None else float(fps)
+        ims = [Image.fromarray(f) for f in self.frames]
+        ims[0].save(str(path), save_all=True, append_images=ims[1:], duration=max(20, round(1000.0 / fps)), loop=0)
+        return str(path)
