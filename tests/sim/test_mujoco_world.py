@@ -140,6 +140,21 @@ def test_mujoco_joint_limits_stop_the_joint():
     assert float(obs.q_true[0]) > 2.0  # without limits it swings through
 
 
+def test_sensor_noise_stream_is_the_simulators():
+    """Same seed and noise: the encoder noise (obs - truth) is the built-in simulator's (to the
+    1e-16 by which the two trajectories differ; another draw would be ~1e-2 off)."""
+    from torch_aif.sim import SensorNoise
+    arm = _arm("default")
+    kw = dict(batch_shape=(2,), noise=SensorNoise(q=0.01, qd=0.05), seed=7, joint_limits="none")
+    w, s = MujocoWorld(arm, None, **kw), Simulator(arm, None, integrator="semi_implicit_euler", **kw)
+    pairs = [(w.reset(), s.reset())]
+    tau = torch.tensor([1.0, -1.0], dtype=torch.float64)
+    pairs += [(w.step(tau), s.step(tau)) for _ in range(5)]
+    for ow, os_ in pairs:
+        torch.testing.assert_close(ow.q - ow.q_true, os_.q - os_.q_true, rtol=0, atol=1e-12)
+        torch.testing.assert_close(ow.qd - ow.qd_true, os_.qd - os_.qd_true, rtol=0, atol=1e-12)
+
+
 def test_torque_limit_and_float32():
     arm = _arm("default", torch.float32)
     w = MujocoWorld(arm, None, batch_shape=(2,))

@@ -347,8 +347,8 @@ class MujocoWorld(Simulator):
         joint_limits: ``"clamp"`` | ``"none"`` (the built-in rules) | ``"mujoco"`` (MuJoCo's
             soft limit constraints).
         urdf: the URDF (path or XML text) if ``arm.source`` is not a file.
-        render_scale: render at ``round(render_scale * (width, height))`` of the camera's image;
-            detections are divided by it, so ``v`` is in the camera's pixel units.
+        render_scale: render at about ``render_scale`` times the camera's resolution
+            (:class:`RenderGeometry`); detections are mapped back to the camera's pixel units.
         marker_radius, link_radius: [m], see :func:`build_mujoco_model`.
         min_marker_area: render pixels the detector needs to report the marker.
 
@@ -384,22 +384,47 @@ class MujocoWorld(Simulator):
         if bool((arm.body_mass != arm._base_mass).any()):
             raise ValueError("MujocoWorld: the arm carries a payload (arm.add_payload); MuJoCo is built from the "
                              "URDF alone: call arm.clear_payload() or use the built-in Simulator")
-        self._mj = mujoco
+        # the Simulator checks every shared argument (same messages) and sets up noise and state;
+        # its reset is a no-op for the camera until MuJoCo is built (self._mj is None)
+        self._mj, self.renderer, self.images, self._det_prev = None, None, None, None
+        super().__init__(arm, camera, batch_shape=batch_shape, dt=dt, integrator=integrator, noise=noise,
+                         camera_period=camera_period, torque_limit=torque_limit,
+                         joint_limits="none" if joint_limits == "mujoco" else joint_limits, seed=seed,
+                         true_acceleration=true_acceleration)
+        self.joint_limits = joint_limits
         self.render_scale = float(render_scale)
         self.min_marker_area = float(min_marker_area)
-        spec = build_mujoco_model(arm, camera, urdf, render_scale, marker_radius, link_radius)
-        opt = spec.option
-        opt.timestep = float(dt)
-        dis = mujoco.mjtDisableBit
+        self.mj_model = self._compile(mujoco, build_mujoco_model(arm, camera, urdf, render_scale, marker_radius,
+                                                                 link_radius))
+        m = self.mj_model
+        self._qadr = np.array([m.joint(nm).qposadr[0] for nm in arm.joint_names])
+        self._vadr = np.array([m.joint(nm).dofadr[0] for nm in arm.joint_names])
+        self._aadr = np.array([m.actuator(f"aif_motor_{nm}").id for nm in arm.joint_names])
+        self._check_marker_colour()
+        self._body0 = (arm.body_mass.detach().clone(), arm.gravity.detach().clone())
+        n_arms = math.prod(self.batch_shape)
+        self.mj_data = [mujoco.MjData(m) for _ in range(n_arms)]
+        if camera is not None:
+            self._cam_id = m.camera("aif_camera").id
+            self.render_geometry = render_geometry(camera, self.render_scale)
+            self.renderer = self._make_renderer(mujoco)
+        self._mj = mujoco
+        self.reset(seed=seed)  # again, now with the camera; re-seeded: the Simulator's noise stream
+
+    def _compile(self, mujoco, spec):
+        """Options, joints and motors of the spec from the validated arguments, then compile."""
+        arm, opt, dis = self.arm, spec.option, mujoco.mjtDisableBit
+        opt.timestep = self.dt
         opt.disableflags |= int(dis.mjDSBL_CONTACT)
-        if integrator == "semi_implicit_euler":
+        if self.integrator == "semi_implicit_euler":
             opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-            opt.disableflags |= int(dis.mjDSBL_EULERDAMP)
-        elif integrator == "rk4":
+            opt.disableflags |= int(dis.mjDSBL_EULERDAMP)   # damping explicit, as in the Simulator
+        else:
             opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-        if joint_limits != "mujoco":
+        if self.joint_limits != "mujoco":
             opt.disableflags |= int(dis.mjDSBL_LIMIT)
-        lo, hi = arm.q_lower.detach().double().cpu().numpy(), arm.q_upper.detach().double().cpu().numpy()
+        lo, hi = self.q_lower.double().cpu().numpy(), self.q_upper.double().cpu().numpy()
+        lim = self.torque_limit.double().cpu().numpy()
         for k, name in enumerate(arm.joint_names):
             j = spec.joint(name)
             _set_scalar(j, "damping", float(arm.damping[k]))
@@ -409,51 +434,32 @@ class MujocoWorld(Simulator):
             j.limited = mujoco.mjtLimited.mjLIMITED_TRUE if finite else mujoco.mjtLimited.mjLIMITED_FALSE
             if finite:
                 j.range = [float(lo[k]), float(hi[k])]
+            if math.isfinite(lim[k]):
+                a = spec.actuator(f"aif_motor_{name}")
+                a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                a.ctrlrange = [-float(lim[k]), float(lim[k])]
         try:
-            self.mj_model = spec.compile()
+            model = spec.compile()
         except Exception as e:  # mujoco.FatalError / ValueError with a multi-line text
             raise ValueError(f"MujocoWorld: MuJoCo could not compile the model: {str(e).strip().splitlines()[0]}") from None
-        m = self.mj_model
-        if m.nq != arm.n_dof or m.nv != arm.n_dof:
-            raise ValueError(f"MujocoWorld: MuJoCo model has nq={m.nq}, nv={m.nv}, the arm n={arm.n_dof}")
-        self._qadr = np.array([m.joint(nm).qposadr[0] for nm in arm.joint_names])
-        self._vadr = np.array([m.joint(nm).dofadr[0] for nm in arm.joint_names])
-        self._aadr = np.array([m.actuator(f"aif_motor_{nm}").id for nm in arm.joint_names])
-        self._check_marker_colour()
-        self._inertia0 = arm.body_mass.detach().clone()
+        if model.nq != arm.n_dof or model.nv != arm.n_dof:
+            raise ValueError(f"MujocoWorld: MuJoCo model has nq={model.nq}, nv={model.nv}, the arm n={arm.n_dof}")
+        return model
 
-        shape = (batch_shape,) if isinstance(batch_shape, int) and not isinstance(batch_shape, bool) else batch_shape
-        n_arms = int(np.prod(tuple(shape))) if len(tuple(shape)) else 1
-        self.mj_data = [mujoco.MjData(m) for _ in range(n_arms)]
-        self.renderer = None
-        self.images = None
-        if camera is not None:
-            self._cam_id = m.camera("aif_camera").id
-            self.render_geometry = render_geometry(camera, self.render_scale)
-            try:
-                self.renderer = mujoco.Renderer(m, height=self.render_geometry.height,
-                                                width=self.render_geometry.width)
-            except Exception as e:
-                import torch_aif
-                late = _GL_CHOSEN_BEFORE or torch_aif._MUJOCO_GL_LATE
-                gl = ("unset when mujoco was first imported (before torch_aif)" if late
-                      else repr(os.environ.get("MUJOCO_GL")))
-                raise RuntimeError(
-                    f"MujocoWorld: no OpenGL context for offscreen rendering with MUJOCO_GL={gl} "
-                    f"({str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}); set MUJOCO_GL=egl in the "
-                    "environment (or import torch_aif before mujoco) with EGL installed (apt install libegl1), or OSMesa (libosmesa6, MUJOCO_GL=osmesa), or run with camera=None") from None
-        self._det_prev = None
-        super().__init__(arm, camera, batch_shape=batch_shape, dt=dt, integrator=integrator, noise=noise,
-                         camera_period=camera_period, torque_limit=torque_limit,
-                         joint_limits="none" if joint_limits == "mujoco" else joint_limits, seed=seed,
-                         true_acceleration=true_acceleration)
-        self.joint_limits = joint_limits
-        ctrl = m.actuator_ctrlrange
-        lim = self.torque_limit.detach().double().cpu().numpy()
-        for k, a in enumerate(self._aadr):
-            if math.isfinite(lim[k]):
-                m.actuator_ctrllimited[a] = 1
-                ctrl[a] = [-lim[k], lim[k]]
+    def _make_renderer(self, mujoco):
+        g = self.render_geometry
+        try:
+            return mujoco.Renderer(self.mj_model, height=g.height, width=g.width)
+        except Exception as e:
+            import torch_aif
+            late = _GL_CHOSEN_BEFORE or torch_aif._MUJOCO_GL_LATE
+            gl = ("unset when mujoco was first imported (before torch_aif)" if late
+                  else repr(os.environ.get("MUJOCO_GL")))
+            why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise RuntimeError(
+                f"MujocoWorld: no OpenGL context for offscreen rendering with MUJOCO_GL={gl} ({why}); set "
+                "MUJOCO_GL=egl in the environment (or import torch_aif before mujoco) with EGL installed "
+                "(apt install libegl1), or OSMesa (libosmesa6, MUJOCO_GL=osmesa), or run with camera=None") from None
 
     def close(self) -> None:
         """Free the renderer's GL context (also done by the garbage collector)."""
@@ -476,9 +482,10 @@ class MujocoWorld(Simulator):
 
     def _integrate(self, q: Tensor, qd: Tensor, tau: Tensor) -> tuple[Tensor, Tensor]:
         """One ``mj_step`` per arm from ``(q, qd)`` (*B, n) under ``tau`` (*B, n)."""
-        if not torch.equal(self.arm.body_mass.detach(), self._inertia0):
-            raise ValueError("MujocoWorld: the arm's inertial parameters changed after the world was built "
-                             "(arm.add_payload?); MuJoCo does not see it: build a new MujocoWorld")
+        mass0, gravity0 = self._body0
+        if not (torch.equal(self.arm.body_mass.detach(), mass0) and torch.equal(self.arm.gravity.detach(), gravity0)):
+            raise ValueError("MujocoWorld: the arm's masses or gravity changed after the world was built "
+                             "(arm.add_payload / set_gravity); MuJoCo does not see it: build a new MujocoWorld")
         mj, m = self._mj, self.mj_model
         Q, QD, TAU = self._flat(q), self._flat(qd), self._flat(tau)
         Q1, QD1 = np.empty_like(Q), np.empty_like(QD)
@@ -533,7 +540,7 @@ class MujocoWorld(Simulator):
         return out
 
     def _sample_camera(self, q: Tensor, qd: Tensor) -> None:
-        if self.camera is None:
+        if self.camera is None or self._mj is None:  # no camera, or still inside Simulator.__init__
             return
         # ground truth (evaluation only): the pinhole projection of the Arm's end-effector
         v_true, vd_true, _ = self.camera.ee_pixels_and_velocity(self.arm, q, qd)
