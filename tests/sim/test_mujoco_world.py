@@ -312,14 +312,36 @@ def test_bad_arguments_are_one_line():
         MujocoWorld(arm).step(torch.zeros(3, dtype=torch.float64))
 
 
-def test_payload_is_refused():
-    arm = _arm("default")
-    w = MujocoWorld(arm)
-    arm.add_payload(0.5)
-    with pytest.raises(ValueError, match="payload"):
-        w.step(torch.zeros(2, dtype=torch.float64))
-    with pytest.raises(ValueError, match="payload"):
-        MujocoWorld(arm)
+def test_payload_and_gravity_follow_the_arm():
+    """A payload added before and after the world was built (and gravity changed) reaches MuJoCo:
+    M and the bias agree with the Arm's again, and a trajectory with the payload agrees with
+    the built-in simulator; clear_payload brings the URDF model back."""
+    arm = _arm("arm3dof")
+    arm.add_payload(0.4, [0.03, -0.02, 0.05])
+    w = MujocoWorld(arm, None, joint_limits="none")
+    arm.add_payload(0.7, [0.0, 0.04, 0.0])
+    arm.set_gravity([0.5, 0.0, -9.0])
+    q = sample_joint_configurations(arm, 8, seed=6)
+    qd = torch.randn(8, arm.n_dof, dtype=torch.float64, generator=torch.Generator().manual_seed(8))
+    for _ in range(2):
+        M, bias = w.mujoco_dynamics(q.numpy(), qd.numpy())
+        M_arm, b_arm = arm.mass_matrix(q).numpy(), (arm.bias_forces(q, qd) - arm.damping * qd).numpy()
+        assert np.abs(M - M_arm).max() <= 1e-6 * np.abs(M_arm).max()
+        assert np.abs(bias - b_arm).max() <= 1e-6 * np.abs(b_arm).max()
+        arm.clear_payload()  # second pass: the URDF model again
+    arm.add_payload(1.5, [0.02, 0.0, 0.0])
+    s = Simulator(arm, None, integrator="semi_implicit_euler", joint_limits="none")
+    w.reset(), s.reset()
+    tau = torch.tensor([2.0, -1.0, 0.5], dtype=torch.float64)
+    for _ in range(300):
+        ow, os_ = w.step(tau), s.step(tau)
+    assert float((ow.q_true - os_.q_true).abs().max()) < 1e-9
+    loaded = float(ow.q_true.abs().max())
+    arm.clear_payload()
+    w.reset()
+    for _ in range(300):
+        ow = w.step(tau)
+    assert abs(float(ow.q_true.abs().max()) - loaded) > 1e-3  # the payload mattered
 
 
 def test_missing_gl_backend_is_one_line():

@@ -264,6 +264,10 @@ def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, m
     spec.worldbody.add_light(name="aif_sun", pos=[0, 0, 5], dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.5],
                              castshadow=False, **kind)
 
+    # one jointless, massless body per moving body: MujocoWorld writes the Arm's payloads into it
+    for k, j in enumerate(chain.joints):
+        spec.body(j.child).add_body(name=f"aif_payload_{k}")
+
     # motors: tau = ctrl; the project's torque limit is applied by the simulator and by ctrlrange
     for j in chain.joints:
         spec.joint(j.name).actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
@@ -356,9 +360,11 @@ class MujocoWorld(Simulator):
     ``images`` ((B, h, w, 3) uint8 numpy, the last camera frame, or None), ``marker_area``
     ((*B,) float64, the detector's blob area in render pixels, last frame).
 
-    Raises ``ValueError`` (one line) for bad arguments, and at ``step`` when the arm's inertial
-    parameters changed after construction (a payload added to ``arm`` does not reach MuJoCo:
-    build a new world).
+    Payloads and gravity follow the arm: a payload added to (or cleared from) ``arm``, at any
+    time, and ``arm.set_gravity`` are written into the MuJoCo model before the next step
+    (:meth:`_sync_body`), so ``adapt`` runs on this world too.
+
+    Raises ``ValueError`` / ``TypeError`` (one line) for bad arguments.
     """
 
     def __init__(self, arm, camera=None, batch_shape: Sequence[int] | int = (), dt: float = 1e-3,
@@ -378,20 +384,18 @@ class MujocoWorld(Simulator):
             raise ValueError(f"render_scale must be in (0, 4], got {render_scale!r}")
         if not (isinstance(min_marker_area, (int, float)) and min_marker_area > 0):
             raise ValueError(f"min_marker_area must be > 0 render pixels, got {min_marker_area!r}")
-        for attr in ("source", "ee_link", "locked_joints", "joint_names", "damping", "body_mass"):
+        for attr in ("source", "ee_link", "locked_joints", "joint_names", "damping", "body_mass", "_base_mass"):
             if not hasattr(arm, attr):
                 raise TypeError(f"arm has no attribute {attr!r}; MujocoWorld needs a torch_aif.robot.Arm")
-        if bool((arm.body_mass != arm._base_mass).any()):
-            raise ValueError("MujocoWorld: the arm carries a payload (arm.add_payload); MuJoCo is built from the "
-                             "URDF alone: call arm.clear_payload() or use the built-in Simulator")
         # the Simulator checks every shared argument (same messages) and sets up noise and state;
-        # its reset is a no-op for the camera until MuJoCo is built (self._mj is None)
-        self._mj, self.renderer, self.images, self._det_prev = None, None, None, None
+        # its reset is a no-op for the camera until MuJoCo is built (self._ready)
+        self._ready, self.renderer, self.images, self._det_prev = False, None, None, None
         super().__init__(arm, camera, batch_shape=batch_shape, dt=dt, integrator=integrator, noise=noise,
                          camera_period=camera_period, torque_limit=torque_limit,
                          joint_limits="none" if joint_limits == "mujoco" else joint_limits, seed=seed,
                          true_acceleration=true_acceleration)
         self.joint_limits = joint_limits
+        self._mj = mujoco
         self.render_scale = float(render_scale)
         self.min_marker_area = float(min_marker_area)
         self.mj_model = self._compile(mujoco, build_mujoco_model(arm, camera, urdf, render_scale, marker_radius,
@@ -401,14 +405,14 @@ class MujocoWorld(Simulator):
         self._vadr = np.array([m.joint(nm).dofadr[0] for nm in arm.joint_names])
         self._aadr = np.array([m.actuator(f"aif_motor_{nm}").id for nm in arm.joint_names])
         self._check_marker_colour()
-        self._body0 = (arm.body_mass.detach().clone(), arm.gravity.detach().clone())
+        self._sync_body()
         n_arms = math.prod(self.batch_shape)
         self.mj_data = [mujoco.MjData(m) for _ in range(n_arms)]
         if camera is not None:
             self._cam_id = m.camera("aif_camera").id
             self.render_geometry = render_geometry(camera, self.render_scale)
             self.renderer = self._make_renderer(mujoco)
-        self._mj = mujoco
+        self._ready = True
         self.reset(seed=seed)  # again, now with the camera; re-seeded: the Simulator's noise stream
 
     def _compile(self, mujoco, spec):
@@ -477,15 +481,53 @@ class MujocoWorld(Simulator):
         if bad:
             raise ValueError(f"MujocoWorld: geoms {bad} have the marker's colour (min(r, b) - g >= 0.1)")
 
+    def _sync_body(self) -> None:
+        """Carry the Arm's payloads (``arm.add_payload`` / ``clear_payload``) and gravity
+        (``arm.set_gravity``) into the MuJoCo model, whenever they changed.
+
+        Per moving body ``k`` (Arm body frame = the child link's frame = MuJoCo body
+        ``aif_payload_k``'s frame): ``dm = m - m_urdf``, ``dh = h - h_urdf`` (first moment),
+        ``dI = I_o - I_o,urdf`` (about the origin). The payload body gets mass ``dm``, centre
+        ``c = dh / dm`` and the inertia about ``c``, ``dI - dm [c]x [c]x^T`` (a point mass: 0),
+        as principal moments (clipped at 0) and axes (``body_inertia``, ``body_iquat``).
+        """
+        arm = self.arm
+        now = (arm.body_mass.detach(), arm.body_first_moment.detach(), arm.body_inertia.detach(),
+               arm.gravity.detach())
+        last = getattr(self, "_body_synced", None)
+        if last is not None and all(torch.equal(a, b) for a, b in zip(now, last)):
+            return
+        mj, m = self._mj, self.mj_model
+        f64 = lambda t: t.double().cpu().numpy()  # noqa: E731
+        dm = f64(now[0] - arm._base_mass)
+        dh = f64(now[1] - arm._base_first_moment)
+        dI = f64(now[2] - arm._base_inertia)
+        for k in range(arm.n_dof):
+            b = m.body(f"aif_payload_{k}").id
+            m.body_sameframe[b] = 0  # compiled massless at the origin; its inertial frame moves now
+            if dm[k] <= 0:
+                m.body_mass[b], m.body_ipos[b], m.body_inertia[b] = 0.0, 0.0, 0.0
+                m.body_iquat[b] = [1.0, 0.0, 0.0, 0.0]
+                continue
+            c = dh[k] / dm[k]
+            S = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+            Ic = dI[k] - dm[k] * (S @ S.T)
+            ev, V = np.linalg.eigh(0.5 * (Ic + Ic.T))
+            if np.linalg.det(V) < 0:
+                V[:, 0] = -V[:, 0]
+            m.body_mass[b], m.body_ipos[b] = dm[k], c
+            m.body_inertia[b] = np.clip(ev, 0.0, None)
+            m.body_iquat[b] = _mat_to_quat(V)
+        m.opt.gravity[:] = f64(now[3])
+        mj.mj_setConst(m, mj.MjData(m))
+        self._body_synced = tuple(t.clone() for t in now)
+
     def _flat(self, x: Tensor) -> np.ndarray:
         return x.detach().reshape(-1, x.shape[-1]).to(device="cpu", dtype=torch.float64).numpy()
 
     def _integrate(self, q: Tensor, qd: Tensor, tau: Tensor) -> tuple[Tensor, Tensor]:
         """One ``mj_step`` per arm from ``(q, qd)`` (*B, n) under ``tau`` (*B, n)."""
-        mass0, gravity0 = self._body0
-        if not (torch.equal(self.arm.body_mass.detach(), mass0) and torch.equal(self.arm.gravity.detach(), gravity0)):
-            raise ValueError("MujocoWorld: the arm's masses or gravity changed after the world was built "
-                             "(arm.add_payload / set_gravity); MuJoCo does not see it: build a new MujocoWorld")
+        self._sync_body()
         mj, m = self._mj, self.mj_model
         Q, QD, TAU = self._flat(q), self._flat(qd), self._flat(tau)
         Q1, QD1 = np.empty_like(Q), np.empty_like(QD)
@@ -504,6 +546,7 @@ class MujocoWorld(Simulator):
         """MuJoCo's mass matrix ``M(q)`` (N, n, n) (``mj_fullM``) and bias forces
         ``C(q, qd) qd + G(q)`` (N, n) (``qfrc_bias``; damping is not in it) at ``N`` states
         ``q, qd`` (N, n), float64 numpy, in the arm's joint order (for cross-checks)."""
+        self._sync_body()
         mj, m = self._mj, self.mj_model
         Q, QD = np.atleast_2d(np.asarray(q, dtype=np.float64)), np.atleast_2d(np.asarray(qd, dtype=np.float64))
         d = mj.MjData(m)
@@ -540,7 +583,7 @@ class MujocoWorld(Simulator):
         return out
 
     def _sample_camera(self, q: Tensor, qd: Tensor) -> None:
-        if self.camera is None or self._mj is None:  # no camera, or still inside Simulator.__init__
+        if self.camera is None or not self._ready:  # no camera, or still inside Simulator.__init__
             return
         # ground truth (evaluation only): the pinhole projection of the Arm's end-effector
         v_true, vd_true, _ = self.camera.ee_pixels_and_velocity(self.arm, q, qd)
