@@ -22,7 +22,8 @@ MODEL (what is added to MuJoCo's URDF import, ``fusestatic="false"`` so every li
       ships COLLADA visual meshes that MuJoCo cannot read, and the Panda's hand mesh would enclose
       the end-effector point) and every robot is drawn as a capsule skeleton: one capsule of radius
       ``link_radius`` per joint on the root-to-``ee_link`` path, from the parent link's origin to
-      the joint's origin. Capsules are light grey; they have no mass (``inertiafromgeom=false``:
+      the joint's origin (the one ending at the marker stops 2 marker radii short of it). Capsules
+      are light grey; they have no mass (``inertiafromgeom=false``:
       the inertias are the URDF's ``<inertial>`` blocks only) and no contacts.
     * marker: a sphere of radius ``marker_radius`` centred on the ``ee_link`` origin (the Arm's
       end-effector point), pure magenta ``(1, 0, 1)``, emissive and without specular light, so it
@@ -33,7 +34,9 @@ MODEL (what is added to MuJoCo's URDF import, ``fusestatic="false"`` so every li
       link's body with the offset ``T_frame_cam``. MuJoCo renders square pixels around the optical
       axis (``fovy``); any ``fx, fy, cx, cy`` is rendered on a slightly larger symmetric image and
       the detections mapped back exactly (:class:`RenderGeometry`).
-    * lights: the headlight and one directional light from above.
+    * lights: the headlight and one directional light from above, without shadows.
+    * payloads: one jointless, massless body ``aif_payload_k`` per moving body, into which the
+      Arm's payloads are written at runtime (:meth:`MujocoWorld._sync_body`); gravity likewise.
 
 INTEGRATORS
     ``"semi_implicit_euler"`` is MuJoCo's ``Euler`` with ``mjDSBL_EULERDAMP`` (MuJoCo's Euler is
@@ -54,10 +57,11 @@ BATCH
     horizons and threads, neither of which this has, and each camera frame needs a per-arm
     ``MjData`` for ``mjv_updateScene`` anyway. The state of record is the simulator's ``(q, qd)``
     tensors: each step writes them into the arm's ``MjData``, steps, and reads them back, so
-    ``get_state`` / ``set_state`` are the built-in ones.
+    ``get_state`` / ``set_state`` are the built-in ones (plus the last detection).
 
 CAMERA AND DETECTOR
-    Every ``camera_period`` steps each arm is rendered at ``round(render_scale * (W, H))`` pixels
+    Every ``camera_period`` steps each arm is rendered at about ``render_scale`` times the
+    camera's resolution (exactly ``render_scale * (W, H)`` for a centred camera)
     (the renderer's 4x multisampling is kept: edge pixels blend the marker's colour with what is
     behind it in proportion to coverage) and :func:`detect_marker` returns the weighted centroid.
     ``visible`` is True when the marker is detected in this frame *and* the previous one (``vd``
@@ -69,12 +73,14 @@ CAMERA AND DETECTOR
     (``1 / render_scale`` for a centred camera), and a blob must lie inside the camera's image.
 
 The remaining ground-truth fields are those of :class:`~torch_aif.sim.Simulator`: ``qdd_true`` is
-``arm.forward_dynamics`` (MuJoCo's acceleration agrees with it to ~1e-9 relative where no limit
-is active, see the tests), ``v_true, vd_true`` the pinhole projection of the Arm's end-effector.
+``arm.forward_dynamics`` (MuJoCo's mass matrix and bias forces agree with the Arm's to ~1e-15
+relative, see the tests), ``v_true, vd_true`` the pinhole projection of the Arm's end-effector.
 
 GL BACKEND
-    ``MUJOCO_GL`` is set to ``egl`` unless the user has set it before ``mujoco`` is first imported;
-    a renderer that cannot be created raises one line naming the fix.
+    ``import torch_aif`` sets ``MUJOCO_GL=egl`` when the user has not set it and ``libEGL`` is
+    present (MuJoCo reads it once, when first imported; pytorch-kinematics imports it too);
+    :func:`import_mujoco` does the same as a fallback. A renderer that cannot be created raises
+    one line naming ``MUJOCO_GL`` and the fix.
 """
 from __future__ import annotations
 
