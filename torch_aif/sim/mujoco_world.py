@@ -210,7 +210,7 @@ def render_geometry(camera, render_scale: float) -> RenderGeometry:
     return RenderGeometry(width, height, f, fovy, fx, fy, cx, cy, W, H)
 
 
-def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, marker_radius: float = 0.015,
+def build_mujoco_model(arm, camera=None, urdf=None, render_scale: float = 1.0, marker_radius: float = 0.02,
                        link_radius: float = 0.01):
     """The ``MjSpec`` of ``arm`` (see the module docstring for what is added), not yet compiled.
 
@@ -354,6 +354,8 @@ class MujocoWorld(Simulator):
 
     Args (beyond :class:`~torch_aif.sim.Simulator`'s ``arm, camera, batch_shape, dt, integrator,
     noise, camera_period, torque_limit, seed, true_acceleration``):
+        integrator: as the Simulator's, but the default is ``"semi_implicit_euler"`` (MuJoCo's
+            Euler, one dynamics evaluation per step; ``"rk4"`` costs four).
         joint_limits: ``"clamp"`` | ``"none"`` (the built-in rules) | ``"mujoco"`` (MuJoCo's
             soft limit constraints).
         urdf: the URDF (path or XML text) if ``arm.source`` is not a file.
@@ -377,7 +379,7 @@ class MujocoWorld(Simulator):
                  integrator: str = "semi_implicit_euler", noise: Optional[SensorNoise] = None,
                  camera_period: int = 1, torque_limit=None, joint_limits: str = "clamp", seed: int = 0,
                  true_acceleration: bool = True, urdf=None, render_scale: float = 1.0,
-                 marker_radius: float = 0.015, link_radius: float = 0.01, min_marker_area: float = 3.0):
+                 marker_radius: float = 0.02, link_radius: float = 0.01, min_marker_area: float = 3.0):
         mujoco = import_mujoco()
         if camera is not None:
             for attr in ("ee_pixels_and_velocity", "width", "height", "K", "T_world_cam", "frame_name"):
@@ -395,7 +397,7 @@ class MujocoWorld(Simulator):
                 raise TypeError(f"arm has no attribute {attr!r}; MujocoWorld needs a torch_aif.robot.Arm")
         # the Simulator checks every shared argument (same messages) and sets up noise and state;
         # its reset is a no-op for the camera until MuJoCo is built (self._ready)
-        self._ready, self.renderer, self.images, self._det_prev = False, None, None, None
+        self._ready, self.renderer, self.images, self.marker_area, self._det_prev = False, None, None, None, None
         super().__init__(arm, camera, batch_shape=batch_shape, dt=dt, integrator=integrator, noise=noise,
                          camera_period=camera_period, torque_limit=torque_limit,
                          joint_limits="none" if joint_limits == "mujoco" else joint_limits, seed=seed,
