@@ -434,6 +434,21 @@ def block_learning(res: Results) -> str:
                      "forward+Jacobian, batch 1 [ms]"], [[r[k] for k in keys] for r in rows])
 
 
+def block_mujoco(res: Results) -> str:
+    """The paper protocol per world: one column per ``results/mujoco/<world>/paper_<kind>.json``
+    (``<world>``: ``builtin`` = the project's simulator and pinhole camera, ``mujoco`` =
+    ``sim=mujoco``, rendered camera and marker detector)."""
+    labels = {"builtin": "built-in world", "mujoco": "MuJoCo world"}
+    cols = []
+    for kind in ("gp", "mlp", "lwpr"):
+        for world in ("builtin", "mujoco"):
+            for s in _paper_stems(res, f"mujoco/{world}/paper_{kind}.json"):
+                cols.append((f"{kind}, {labels[world]}", s))
+    if not cols:
+        raise MissingResult("missing results file: results/mujoco/<world>/paper_<kind>.json")
+    return _paper_columns(res, cols)
+
+
 def block_mlp_structure(res: Results) -> str:
     """The MLP on unseen arms' ``h`` streams, plain vs rigid-body structure
     (``python bench/bench_mlp_stream.py --rows new,rigid_body,rigid_body_ratio32 [--robot ur5]``,
@@ -471,6 +486,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "faults": block_faults,
     "learning": block_learning,
     "mlp_structure": block_mlp_structure,
+    "mujoco": block_mujoco,
     "pinocchio": block_pinocchio,
 }
 
