@@ -218,14 +218,23 @@ def test_replay_ratio_takes_steps_in_proportion_to_samples(dtype):
     assert float(q.step_credit) == 0.0
 
 
-@pytest.mark.parametrize("activation", ["tanh", "silu", "softplus"])
+@pytest.mark.parametrize("activation,structure", [("tanh", "plain"), ("silu", "plain"), ("softplus", "plain"),
+                                                  ("tanh", "rigid_body")])
 @pytest.mark.parametrize("dtype", DTYPES)
-def test_written_out_backprop_equals_autograd(activation, dtype):
-    p = MLPPredictor(3, 2, hidden=(7, 5), activation=activation, seed=3).to(dtype)
+def test_written_out_backprop_equals_autograd(activation, structure, dtype):
+    if structure == "plain":
+        p = MLPPredictor(3, 2, hidden=(7, 5), activation=activation, seed=3).to(dtype)
+    else:   # h of 3 joints, one of them prismatic (tests/learners/test_mlp_rigid_body.py)
+        p = MLPPredictor(9, 3, hidden=(7, 5), activation=activation, seed=3, structure=structure,
+                         revolute=[True, False, True]).to(dtype)
     g = torch.Generator().manual_seed(0)
-    xb = torch.randn(33, 3, generator=g, dtype=torch.float64).to(dtype)
-    yb = torch.randn(33, 2, generator=g, dtype=torch.float64).to(dtype)
-    loss = ((p.net(xb) - yb) ** 2).mean()
+    xb = torch.randn(33, p.in_features, generator=g, dtype=torch.float64).to(dtype)
+    yb = torch.randn(33, p.out_features, generator=g, dtype=torch.float64).to(dtype)
+    if structure == "plain":
+        loss = ((p.net(xb) - yb) ** 2).mean()
+    else:
+        phi, beta = p._rb_inputs(xb)
+        loss = ((p._rb_contract(p.net(phi), beta) - yb) ** 2).mean()
     ref = torch.autograd.grad(loss, list(p.net.parameters()))
     got = p._loss_and_grads(xb, yb)
     tol = dict(rtol=1e-5, atol=1e-6) if dtype == torch.float32 else dict(rtol=1e-12, atol=1e-14)

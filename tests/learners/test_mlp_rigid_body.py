@@ -1,4 +1,5 @@
-"""MLPPredictor(structure="rigid_body"): the structure it promises, its gradients, what it learns."""
+"""MLPPredictor(structure="rigid_body"): the structure it promises, what it learns, its errors
+(its written-out backpropagation is checked against autograd in tests/learners/test_mlp.py)."""
 import math
 
 import pytest
@@ -20,22 +21,6 @@ def _observe(p, n, seed=0):
     y = torch.randn(400, n, generator=g, dtype=torch.float64) * 30 - 4
     p.update(x.to(p.norm_x.mean), y.to(p.norm_y.mean))
     return p
-
-
-@pytest.mark.parametrize("dtype", DTYPES)
-def test_written_out_backprop_equals_autograd(dtype):
-    p = _rb(revolute=[True, False, True]).to(dtype)
-    g = torch.Generator().manual_seed(0)
-    xb = torch.randn(33, 9, generator=g, dtype=torch.float64).to(dtype)
-    yb = torch.randn(33, 3, generator=g, dtype=torch.float64).to(dtype)
-    phi, beta = p._rb_inputs(xb)
-    loss = ((p._rb_contract(p.net(phi), beta) - yb) ** 2).mean()
-    ref = torch.autograd.grad(loss, list(p.net.parameters()))
-    got = p._loss_and_grads(xb, yb)
-    tol = dict(rtol=1e-5, atol=1e-6) if dtype == torch.float32 else dict(rtol=1e-12, atol=1e-14)
-    torch.testing.assert_close(got, loss.detach(), **tol)
-    for r, prm in zip(ref, p.net.parameters()):
-        torch.testing.assert_close(prm.grad, r, **tol)
 
 
 def test_prediction_is_affine_in_torque_quadratic_in_velocity_periodic_in_revolute_angles():
