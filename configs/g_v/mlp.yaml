@@ -11,4 +11,6 @@ options:
   buffer_capacity: 20000
   buffer_policy: fifo
   warmup: 2000
-  max_grad_norm: 1.0       # global gradient-norm clip per Adam step (normalised units; 0 = off)
+  max_grad_norm: 10.0      # global gradient-norm clip per Adam step (normalised units; 0 = off). 1.0 clipped the
+                           # online updates while reaching: paper mlp 11/21 joint goals (median 0.010 rad); 10 never
+                           # clipped there (21/21, the same numbers as no clip) and still bounds a wild batch
