@@ -40,12 +40,14 @@ def results_copy(tmp_path):
 def test_check_fails_on_a_changed_readme_number(tmp_path, capsys):
     text = README.read_text()
     block = _block(text, "paper_head")
-    assert "19/21" in block
+    count = re.search(r"\b(\d+)/21\b", block)        # a joint-goal count of the table
+    assert count, block
+    wrong = f"{(int(count.group(1)) + 1) % 22}/21"
     readme = tmp_path / "README.md"
-    readme.write_text(text.replace(block, block.replace("19/21", "20/21", 1)))
+    readme.write_text(text.replace(block, block.replace(count.group(0), wrong, 1)))
     assert rt.main(["--check", "--readme", str(readme), "--results", str(RESULTS)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("README.md: paper_head: 1 line(s) differ") and "20/21" in err[0]
+    assert len(err) == 1 and err[0].startswith("README.md: paper_head: 1 line(s) differ") and wrong in err[0]
     # and the rewrite puts the committed number back
     assert rt.main(["--readme", str(readme), "--results", str(RESULTS)]) == 0
     assert readme.read_text() == text
