@@ -47,7 +47,8 @@ def test_prediction_is_affine_in_torque_quadratic_in_velocity_periodic_in_revolu
     turn = torch.tensor([2 * math.pi, 0.0, 2 * math.pi], dtype=torch.float64)
     torch.testing.assert_close(h(dq=turn), h(), atol=1e-9, rtol=0)
     slide = torch.tensor([0.0, 2 * math.pi, 0.0], dtype=torch.float64)
-    assert float((h(dq=slide) - h()).abs().max()) > 1e-6
+    with torch.no_grad():
+        assert float((h(dq=slide) - h()).abs().max()) > 1e-6
 
 
 def _rigid_body_stream(n_rows, seed, torque=0.3):
