@@ -20,6 +20,8 @@ BAD = [
     ("learn", ["sim.dt=-0.001"], "sim.dt", "> 0"),
     ("learn", ["sim.integrator=euler"], "sim.integrator", "one of"),         # bad integrator
     ("learn", ["sim.noise.q=-0.1"], "sim.noise.q", ">= 0"),                  # negative noise
+    ("explore", ["sim=mujoco"], "sim.engine", "built-in simulator only"),   # not silently ignored
+    ("learn", ["+h.options.structure=lagrangian"], "h.options.structure", "one of"),
     ("reach", ["agent.p_q=-1.0"], "agent.p_q", ">= 0"),                      # negative precision
     ("reach", ["agent.k2=0"], "agent.k2", "> 0"),                            # zero belief rate
     ("reach", ["agent.goal_form=foo"], "agent.goal_form", "one of"),

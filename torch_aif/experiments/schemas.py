@@ -379,13 +379,17 @@ class PredictorConfig:
 
 def check_mlp_training(prefix: str, o: Dict[str, Any]) -> None:
     """The mlp's training-budget options (``MLPPredictor``): ``steps_per_update`` null (the
-    replay-ratio rule) or an int >= 1, ``replay_ratio`` > 0, ``max_grad_norm`` >= 0 (0 = off)."""
+    replay-ratio rule) or an int >= 1, ``replay_ratio`` > 0, ``max_grad_norm`` >= 0 (0 = off),
+    ``structure`` plain | rigid_body."""
     if o.get("steps_per_update") is not None:
         ge(prefix, "steps_per_update", o["steps_per_update"], 1)
     if "replay_ratio" in o:
         gt0(prefix, "replay_ratio", o["replay_ratio"])
     if "max_grad_norm" in o:
         ge0(prefix, "max_grad_norm", o["max_grad_norm"])
+    if "structure" in o:   # plain | rigid_body (h only: checked when the model is built)
+        from torch_aif.learners.mlp import STRUCTURES
+        one_of(prefix, "structure", o["structure"], STRUCTURES)
 
 
 def predictor_class(kind: str):
