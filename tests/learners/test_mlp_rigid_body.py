@@ -124,3 +124,26 @@ def test_config_passes_the_urdfs_joint_types():
     bad = compose("learn", [f"robot.urdf={urdf}", "predictor=mlp", "+g_v.options.structure=rigid_body"])
     with pytest.raises(ConfigError, match="g_v.options: .*structure='rigid_body' is for h"):
         build_predictor(bad.g_v, "g_v", arm, camera, torch.float64)
+
+
+def test_compiled_agent_traces_the_rigid_body_h_and_matches_eager():
+    """FastAgent (inductor backend) with a rigid-body ``h`` of one revolute and one prismatic
+    joint equals the eager agent over a few steps (the structure uses static index buffers)."""
+    from torch_aif.inference import ActiveInferenceAgent, AgentConfig
+    from torch_aif.inference.fast import FastAgent
+    n = 2
+    g_v = MLPPredictor(n, 2, hidden=(8,), seed=2).double()
+    h = _observe(_rb(n, revolute=[True, False]).double(), n)
+    cfg = AgentConfig(torque_limit=[2.0, 2.0])
+    eager, fast = (A(g_v=g_v, h=h, config=cfg) for A in (ActiveInferenceAgent, FastAgent))
+    g = torch.Generator().manual_seed(0)
+    for ag in (eager, fast):
+        ag.reset(torch.full((n,), 0.2, dtype=torch.float64))
+        ag.set_goal(q_star=torch.tensor([0.1, -0.1], dtype=torch.float64))
+    for _ in range(5):
+        obs = {"q": 0.3 * torch.randn(n, generator=g, dtype=torch.float64),
+               "qd": 0.3 * torch.randn(n, generator=g, dtype=torch.float64)}
+        a_e, a_f = eager.step(obs), fast.step(obs)
+        torch.testing.assert_close(a_f, a_e, rtol=1e-9, atol=1e-10)
+        torch.testing.assert_close(fast.state.mu, eager.state.mu, rtol=1e-9, atol=1e-10)
+    assert len(fast._graphs) == 1

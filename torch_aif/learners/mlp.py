@@ -216,6 +216,9 @@ class MLPPredictor(Predictor):
         if structure == "rigid_body":
             rev = torch.tensor(revolute, dtype=torch.bool)
             self.register_buffer("rb_revolute", rev)
+            # integer indices, not boolean masks: a traced graph (FastAgent) needs static shapes
+            self.register_buffer("rb_rev_idx", torch.nonzero(rev)[:, 0], persistent=False)
+            self.register_buffer("rb_pri_idx", torch.nonzero(~rev)[:, 0], persistent=False)
             self.register_buffer("rb_iu", torch.triu_indices(n, n), persistent=False)
             self._rb_k = 2 * n + n * (n + 1) // 2 + 1
             d_net_in, d_net_out = n + int(rev.sum()), n * self._rb_k
@@ -354,8 +357,8 @@ class MLPPredictor(Predictor):
         if self._rb_all_rev:
             phi = torch.cat([torch.sin(q), torch.cos(q)], -1)
         else:
-            r = self.rb_revolute
-            phi = torch.cat([torch.sin(q[:, r]), torch.cos(q[:, r]), qn[:, ~r]], -1)
+            qr = q.index_select(1, self.rb_rev_idx)
+            phi = torch.cat([torch.sin(qr), torch.cos(qr), qn.index_select(1, self.rb_pri_idx)], -1)
         qq = (qdn[:, :, None] * qdn[:, None, :])[:, self.rb_iu[0], self.rb_iu[1]]
         beta = torch.cat([an, qq, qdn, torch.ones_like(an[:, :1])], -1)
         return phi, beta
