@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import io
 import json
 import re
 import sys
@@ -59,15 +58,12 @@ def _job_name(overrides: Sequence[str], swept_keys: Sequence[str]) -> str:
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
-    return "" if v is None else str(v).replace("|", "\\|")
+    return "" if v is None else str(v)
 
 
 def _markdown(rows: list[dict], keys: list[str]) -> str:
-    md = io.StringIO()
-    md.write("| " + " | ".join(keys) + " |\n|" + "|".join("---" for _ in keys) + "|\n")
-    for r in rows:
-        md.write("| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |\n")
-    return md.getvalue()
+    from .readme_tables import markdown    # one table writer ("|" in cells escaped there)
+    return markdown(keys, [[_fmt(r.get(k)) for k in keys] for r in rows])
 
 
 def _write_csv(path: Path, rows: list[dict], keys: list[str]) -> None:

@@ -81,7 +81,6 @@ def _as_vector(value, n: int, name: str) -> torch.Tensor:
     return t
 
 
-
 _WARNED_FUNCTORCH = [False]
 
 
@@ -99,6 +98,7 @@ def _inside_functorch_transform() -> bool:
                           f"{torch.__version__}; the prediction cache is rebuilt on every call "
                           "(same numbers, slower)", RuntimeWarning, stacklevel=3)
         return True
+
 
 class LWPRPredictor(Predictor):
     """LWPR: incremental locally weighted PLS regression, ``x (..., d_in) -> y (..., d_out)``.

@@ -222,7 +222,6 @@ class MLPPredictor(Predictor):
             self.register_buffer("rb_iu", torch.triu_indices(n, n), persistent=False)
             self._rb_k = 2 * n + n * (n + 1) // 2 + 1
             d_net_in, d_net_out = n + int(rev.sum()), n * self._rb_k
-            self._rb_all_rev = bool(rev.all())
         layers, d = [], d_net_in
         for h in hidden:
             layers += [nn.Linear(d, h), _ACTIVATIONS[activation]()]
@@ -354,11 +353,8 @@ class MLPPredictor(Predictor):
         n = self.out_features
         an, qn, qdn = xn[:, :n], xn[:, n:2 * n], xn[:, 2 * n:]
         q = qn * self.norm_x.std[n:2 * n] + self.norm_x.mean[n:2 * n]      # raw angles for sin/cos
-        if self._rb_all_rev:
-            phi = torch.cat([torch.sin(q), torch.cos(q)], -1)
-        else:
-            qr = q.index_select(1, self.rb_rev_idx)
-            phi = torch.cat([torch.sin(qr), torch.cos(qr), qn.index_select(1, self.rb_pri_idx)], -1)
+        qr = q.index_select(1, self.rb_rev_idx)
+        phi = torch.cat([torch.sin(qr), torch.cos(qr), qn.index_select(1, self.rb_pri_idx)], -1)
         qq = (qdn[:, :, None] * qdn[:, None, :])[:, self.rb_iu[0], self.rb_iu[1]]
         beta = torch.cat([an, qq, qdn, torch.ones_like(an[:, :1])], -1)
         return phi, beta
