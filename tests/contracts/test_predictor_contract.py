@@ -23,6 +23,11 @@ ANALYTIC = ["analytic_g_v", "analytic_h"]
 BATCH_SHAPES = [(), (1,), (7,)]
 
 
+def _slow(kinds, *slow):
+    """``kinds`` as parameters, those in ``slow`` marked slow (their runs take seconds each)."""
+    return [pytest.param(k, marks=pytest.mark.slow) if k in slow else k for k in kinds]
+
+
 def _target(x: torch.Tensor) -> torch.Tensor:
     """A smooth test function ``(..., 2) -> (..., 1)``: ``sin(x1) cos(x2)`` on ``[-pi, pi]^2``."""
     return torch.sin(x[..., :1]) * torch.cos(x[..., 1:2])
@@ -116,7 +121,7 @@ def test_shapes_batches_dtypes(kind, dtype):
 
 
 # --------------------------------------------------------------------------- derivatives
-@pytest.mark.parametrize("kind", LEARNED + ANALYTIC)
+@pytest.mark.parametrize("kind", _slow(LEARNED + ANALYTIC, "lwpr"))
 def test_first_and_second_derivatives_match_finite_differences(kind):
     p, x = _any(kind, torch.float64)
     x0 = x[3].clone()
@@ -151,7 +156,7 @@ def test_first_and_second_derivatives_match_finite_differences(kind):
 
 
 # --------------------------------------------------------------------------- learning
-@pytest.mark.parametrize("kind", LEARNED)
+@pytest.mark.parametrize("kind", _slow(LEARNED, "mlp", "lwpr"))
 def test_learns_smooth_2d_function(kind):
     p = _learned(kind, 2, 1, torch.float64, seed=0)
     x = _inputs(3000, 2, seed=1)
@@ -167,7 +172,7 @@ def test_learns_smooth_2d_function(kind):
 
 
 # --------------------------------------------------------------------------- state
-@pytest.mark.parametrize("kind", LEARNED)
+@pytest.mark.parametrize("kind", _slow(LEARNED, "lwpr"))
 def test_state_dict_round_trip_restores_predictions(kind):
     p, x = _any(kind, torch.float64, seed=0)
     fresh = _learned(kind, 3, 2, torch.float64, seed=7)  # different init
@@ -238,7 +243,7 @@ def _state_numel(p):
 MEMORY = {"mlp": (100_000, {}), "gp": (100_000, {}), "lwpr": (6_000, dict(max_rfs=12, init_D=400.0))}
 
 
-@pytest.mark.parametrize("kind", LEARNED)
+@pytest.mark.parametrize("kind", _slow(LEARNED, "gp", "lwpr"))
 def test_memory_bounded_after_many_samples(kind):
     n_total, extra = MEMORY[kind]
     p = _learned(kind, 2, 1, torch.float32, seed=0, **extra)
@@ -263,7 +268,7 @@ def test_memory_bounded_after_many_samples(kind):
 
 
 # --------------------------------------------------------------------------- bad input
-@pytest.mark.parametrize("kind", LEARNED + ANALYTIC)
+@pytest.mark.parametrize("kind", _slow(LEARNED + ANALYTIC, "lwpr"))
 def test_nonfinite_samples_rejected_and_never_learned(kind):
     p, x = _any(kind, torch.float64, seed=0)
     ref, _ = _any(kind, torch.float64, seed=0)
@@ -325,7 +330,7 @@ def test_unknown_option_error(kind):
 
 
 # --------------------------------------------------------------------------- torch.func transforms
-@pytest.mark.parametrize("kind", LEARNED + ANALYTIC)
+@pytest.mark.parametrize("kind", _slow(LEARNED + ANALYTIC, "lwpr"))
 def test_torch_func_transforms_match_autograd(kind):
     """``forward`` is a pure function of its input under ``torch.func`` (the agent nests them).
 
@@ -370,7 +375,7 @@ def test_torch_func_transforms_match_autograd(kind):
         torch.testing.assert_close(p(xb), y_after, rtol=0, atol=0)
 
 
-_VMAP_KINDS = [k if k != "analytic_g_v" else pytest.param(k, marks=pytest.mark.xfail(
+_VMAP_KINDS = [_slow([k], "lwpr")[0] if k != "analytic_g_v" else pytest.param(k, marks=pytest.mark.xfail(
     strict=True, raises=RuntimeError,
     reason="pytorch_kinematics' forward_kinematics_tensor writes a batched rotation into an "
            "unbatched torch.zeros in place (rotation_conversions.py), which vmap over the "

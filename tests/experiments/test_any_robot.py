@@ -51,6 +51,7 @@ def _run(experiment, fn, out, *overrides, name="t"):
     return d, json.loads((d / "metrics.json").read_text()), json.loads((d / "body.json").read_text())
 
 
+@pytest.mark.slow
 def test_reach_on_the_panda_as_shipped(tmp_path):
     d, m, body = _run("reach", run_reach, tmp_path, "robot=panda", "predictor=analytic", "duration=0.01",
                       "goal.n_random=1")
@@ -63,6 +64,7 @@ def test_reach_on_the_panda_as_shipped(tmp_path):
     assert body["agent_config"]["p_h"] < 0.02 and body["agent_config"]["torque_limit"] == body["effort_limit"]
 
 
+@pytest.mark.slow
 def test_image_goal_without_v_is_the_home_goals_image(tmp_path):
     d, m, _ = _run("reach", run_reach, tmp_path, f"robot.urdf={ARM3}", "predictor=analytic", "duration=0.01",
                    "goal.kind=image")
@@ -85,6 +87,7 @@ def test_unscaled_two_joint_oscillator_on_a_3dof_arm_is_a_one_line_error(tmp_pat
     assert "\n" not in err and err.startswith("error: learn.oscillator.options:"), err
 
 
+@pytest.mark.slow
 def test_any_robot_protocol_script(tmp_path):
     from torch_aif.experiments.robots import main
     out = tmp_path / "res"

@@ -108,6 +108,7 @@ def _tb_scalars(run_dir):
     return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_gives_the_same_tensorboard_scalars(tmp_path):
     """Issue 14: the resumed run's event files read back as the uninterrupted run's (every tag,
     step and value; the killed run's events past its last checkpoint purged)."""

@@ -85,7 +85,20 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("name,overrides,key,word", BAD, ids=[" ".join(b[1]) for b in BAD])
+# one or two cases per config section run in the default selection (`-m "not slow"`); the rest
+# (each a hydra compose, ~0.2 s) are marked slow
+FAST_BAD = {"foo=1", "seed=abc", "sim.dt=0", "sim.integrator=euler", "sim=mujoco", "+h.options.structure=lagrangian",
+            "agent.p_q=-1.0", "h.kind=transformer", "h=transformer", "+h.options.depth=3", "h.options.depth=3",
+            "robot.urdf=/no/such/arm.urdf", "robot.urdf=no_such_robot",
+            "robot.camera.xyz=[1,0,1] robot.camera.look_at=[1,0,1]", "robot.camera.mode=fisheye",
+            "goal.v=[1,2,3] goal.kind=image", "goal.kind=polar", "pretrained=/no/such/run", "settle=5 duration=2",
+            "attach_at=50 duration=40", "h=analytic", "online.change_factor=0.5", "dtype=float16",
+            "agent_backend=jit", "learn.oscillator.options.b=1"}
+
+
+@pytest.mark.parametrize("name,overrides,key,word",
+                         [pytest.param(*b, marks=() if " ".join(b[1]) in FAST_BAD else pytest.mark.slow) for b in BAD],
+                         ids=[" ".join(b[1]) for b in BAD])
 def test_bad_config_one_line_error_naming_key(name, overrides, key, word):
     with pytest.raises(ConfigError) as ei:
         compose(name, overrides, ROOT / "configs")
@@ -145,6 +158,7 @@ def test_expand_sweep():
     assert jobs[-1] == ["seed=1", "predictor=lwpr", "learn.duration=5"]
 
 
+@pytest.mark.slow
 def test_script_exits_2_with_one_line():
     r = subprocess.run([sys.executable, "train/learn.py", "agent.p_q=1", "sim.dt=-1"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
@@ -249,6 +263,7 @@ def test_xyz_look_at_and_rpy_pose_modes_build():
 
 
 @pytest.mark.parametrize("robot,n_dof", [("panda", 7), ("ur5", 6)])
+@pytest.mark.slow
 def test_zoo_robot_groups(robot, n_dof):
     pytest.importorskip("torch_aif.robot.zoo")
     from torch_aif.robot.zoo import ZooError, zoo_urdf

@@ -49,6 +49,7 @@ def _strip_times(rows):
     return [{k: v for k, v in r.items() if k not in ("wall_time_s", "pid")} for r in rows]
 
 
+@pytest.mark.slow
 def test_local_parallel_equals_sequential_on_reach(tmp_path, capsys):
     from torch_aif.experiments.reach import run_reach
     base = [*TINY, "threads=1", "predictor=analytic", "duration=0.02", "-m", "seed=0,1", "goal.n_random=1"]
@@ -68,6 +69,7 @@ def test_local_parallel_equals_sequential_on_reach(tmp_path, capsys):
     assert "launcher" not in cp
 
 
+@pytest.mark.slow
 def test_parallel_jobs_run_in_worker_processes(tmp_path):
     assert _sweep(tmp_path, "-m", "seed=0,1,2", "launcher.n_jobs=2") == 0
     rows = _rows(tmp_path / "reach" / "sweep" / "results.csv")
@@ -79,6 +81,7 @@ def test_parallel_jobs_run_in_worker_processes(tmp_path):
     assert _strip_times(rows) == _strip_times(seq)
 
 
+@pytest.mark.slow
 def test_submitit_local_executor_gives_the_same_results(tmp_path):
     pytest.importorskip("submitit")
     args = ["-m", "seed=0,1"]
@@ -96,6 +99,7 @@ def test_submitit_local_executor_gives_the_same_results(tmp_path):
     assert (job / "metrics.json").is_file() and "launcher" not in (job / "config.yaml").read_text()
 
 
+@pytest.mark.slow
 def test_a_failing_job_is_reported_and_the_rerun_skips_finished_jobs(tmp_path, capsys):
     args = ["-m", "seed=0,13,2", "launcher.n_jobs=2"]
     assert _sweep(tmp_path, *args) == 1                            # nonzero at the end
@@ -169,6 +173,7 @@ def test_t_quantiles():
         assert abs(stats.t975(df) - scipy_stats.t.ppf(0.975, df)) < 1e-4, df
 
 
+@pytest.mark.slow
 def test_the_sweep_summary_table(tmp_path):
     assert _sweep(tmp_path, "-m", "seed=1,2,3", "goal.n_random=0,1", "launcher.n_jobs=1") == 0
     sweep = tmp_path / "reach" / "sweep"
@@ -243,6 +248,7 @@ def _dead(pid):
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+@pytest.mark.slow
 def test_killed_sweep_leaves_no_workers_behind(tmp_path):
     # SIGKILL of the sweep's process: its loky workers notice and end within ~1 s, instead of
     # writing on into run directories that a rerun of the sweep would resume

@@ -77,6 +77,7 @@ def _check_feasibility_metrics(m, arm, torque_limit):
     return bad, ok
 
 
+@pytest.mark.slow
 def test_reach_reports_infeasible_joint_goals(tmp_path):
     # [5, 0.5] N m instead of the URDF's [20, 8]: the home goal [0.1, -0.1] (G = [-4.46, 0.014]
     # N m) can be held, random goals with the forearm far from upright (|G_1| up to 1.2 N m) or

@@ -58,6 +58,7 @@ def learned(tmp_path_factory):
     return d, m
 
 
+@pytest.mark.slow
 def test_learn(learned):
     d, m = learned
     assert COMMON | {"nmse_h", "nmse_g_v", "samples_h", "samples_g_v", "eval_t", "eval_nmse_h"} <= m.keys()
@@ -68,6 +69,7 @@ def test_learn(learned):
     assert ck["kinds"] == {"g_v": "mlp", "h": "mlp"} and "h" in ck and "g_v" in ck
 
 
+@pytest.mark.slow
 def test_learn_with_smoothed_targets_resumes_exactly(tmp_path, monkeypatch):
     # learn.qdd_target=smoothed: the h samples come from the local fit (learners.smoothing); its
     # ring buffer is part of the checkpoint, so a crash and resume ends as an uninterrupted run
@@ -81,6 +83,7 @@ def test_learn_with_smoothed_targets_resumes_exactly(tmp_path, monkeypatch):
         assert m2[k] == m[k], k
 
 
+@pytest.mark.slow
 def test_perceive_analytic(tmp_path):
     d, m = _run("perceive", tmp_path, "predictor=analytic", "duration=0.06", "settle=0.02", "batch=2")
     assert COMMON | {"rmse_q", "rmse_qd", "rmse_qdd", "nrmse_qdd", "pass_q", "pass_qd"} <= m.keys()
@@ -91,12 +94,14 @@ def test_perceive_analytic(tmp_path):
     assert (d / "fig4_perception.png").is_file()
 
 
+@pytest.mark.slow
 def test_perceive_with_pretrained_models(tmp_path, learned):
     d, m = _run("perceive", tmp_path, *MLP, f"pretrained={learned[0]}", "duration=0.04", "settle=0.02", "batch=1")
     assert np.isfinite(m["rmse_q"]) and not (d / "learn").exists()
 
 
-@pytest.mark.parametrize("goal", [["goal.q=[0.1,-0.1]", "goal.n_random=2"], ["goal.kind=image", "goal.n_random=2"]],
+@pytest.mark.parametrize("goal", [["goal.q=[0.1,-0.1]", "goal.n_random=2"],
+                                  pytest.param(["goal.kind=image", "goal.n_random=2"], marks=pytest.mark.slow)],
                          ids=["joint", "image"])
 def test_reach_analytic(tmp_path, goal):
     d, m = _run("reach", tmp_path, "predictor=analytic", "duration=0.04", *goal)
@@ -115,6 +120,7 @@ def test_reach_analytic(tmp_path, goal):
         assert not {k for k in m if k.startswith("joint_")} and "torque_limit" not in m
 
 
+@pytest.mark.slow
 def test_reach_with_learned_models_learning_online(tmp_path, learned):
     d, m = _run("reach", tmp_path, *MLP, f"pretrained={learned[0]}", "duration=0.06", "learn_online=true",
                 "online.sample_period=0.004", "online.update_period=0.02")
@@ -167,6 +173,7 @@ def test_reach_goal_of_wrong_size_exits_2(tmp_path, capsys):
     assert err.startswith("error: goal.q: must have 2 values") and "\n" not in err
 
 
+@pytest.mark.slow
 def test_adapt_and_crash_resume(tmp_path, learned, monkeypatch):
     args = [*MLP, f"pretrained={learned[0]}", "duration=0.2", "attach_at=0.1", "goal_period=0.1",
             "online.sample_period=0.004", "online.update_period=0.02", "online.recent_window=0.04",
@@ -193,6 +200,7 @@ def test_adapt_and_crash_resume(tmp_path, learned, monkeypatch):
         np.testing.assert_array_equal(t1[k], t2[k], err_msg=k)
 
 
+@pytest.mark.slow
 def test_paper_tiny(tmp_path, learned):
     d, m = _run("paper", tmp_path, *MLP, "perceive_duration=0.04", "reach_duration=0.04", "n_random_goals=1",
                 "image_goals=1")
@@ -202,6 +210,7 @@ def test_paper_tiny(tmp_path, learned):
     assert (d / "results.md").read_text().startswith("| quantity | value |")
 
 
+@pytest.mark.slow
 def test_multirun_sweep_table(tmp_path):
     from torch_aif.experiments.reach import run_reach
     argv = [f"out_dir={tmp_path}", "threads=0", *TINY, "predictor=analytic", "duration=0.02", "-m", "seed=0,1",

@@ -141,6 +141,7 @@ def _assert_rows_close(rows, rtol, atol):
                                        msg=lambda m: f"step {t} F[{k}]: {m}")
 
 
+@pytest.mark.slow
 def test_fast_equals_eager_float64(run64):
     eager, fast, rows, end = run64
     _assert_rows_close(rows, rtol=1e-10, atol=1e-10)
@@ -154,6 +155,7 @@ def test_fast_equals_eager_float64(run64):
     torch.testing.assert_close(off_f, off_e, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_fast_equals_eager_float32(run32):
     eager, fast, rows, end = run32
     # float32: the compiled graph fuses and reorders sums, so agreement is to float32 rounding
@@ -163,6 +165,7 @@ def test_fast_equals_eager_float32(run32):
     assert rows[-1][0].abs().max() > 1e-3
 
 
+@pytest.mark.slow
 def test_dynamo_backend_equals_eager_float32(run32_dynamo):
     eager, fast, rows, _ = run32_dynamo
     assert fast.backend == "dynamo" and fast.skip_guards
@@ -170,6 +173,7 @@ def test_dynamo_backend_equals_eager_float32(run32_dynamo):
 
 
 @pytest.mark.parametrize("which", ["run32", "run32_dynamo"])
+@pytest.mark.slow
 def test_config_and_goal_changes_reach_the_graph(which, request):
     # a changed config value or goal gain must reach the compiled step: the inductor backend's
     # key (and, with guards skipped, the dynamo backend's key) changes, so it traces anew
@@ -186,6 +190,7 @@ def test_config_and_goal_changes_reach_the_graph(which, request):
     assert fast.config is shared_cfg and eager.config is shared_cfg and shared_cfg.gn_gain != 3e3
 
 
+@pytest.mark.slow
 def test_goal_change_and_compile_agent_share_state(run64):
     eager, fast, _, _ = run64
     # a new target value (same form and gains) reuses the compiled graph and matches eager
@@ -201,6 +206,7 @@ def test_goal_change_and_compile_agent_share_state(run64):
         assert twin.g_v is eager.g_v and twin.h is eager.h and twin.state is eager.state
 
 
+@pytest.mark.slow
 def test_bad_input_raises_before_compiling(run64):
     _, fast, _, _ = run64
     good = _observations((3,), torch.float64, 1)[0]
@@ -239,6 +245,7 @@ def _steps_match(eager, fast, obs_list, tol=1e-10):
         torch.testing.assert_close(fast.step(o), eager.step(o), rtol=tol, atol=tol)
 
 
+@pytest.mark.slow
 def test_inplace_learning_and_new_parameters_are_seen():
     eager, fast = _one_thread(_pair64)
     obs = _observations((3,), torch.float64, 6, seed=3)
@@ -255,6 +262,7 @@ def test_inplace_learning_and_new_parameters_are_seen():
     _one_thread(_steps_match, eager, fast, obs[4:])
 
 
+@pytest.mark.slow
 def test_noncontiguous_observation_and_large_batch_blas_path():
     # batch 12 > small_gemm_rows: the products stay BLAS calls; a transposed (non-contiguous)
     # observation has other strides, which are part of the key (Inductor's size asserts are off)
@@ -270,6 +278,7 @@ def test_noncontiguous_observation_and_large_batch_blas_path():
     assert not any(e.stack_allocation for e in fast._graphs.values())
 
 
+@pytest.mark.slow
 def test_learner_predictor_traces_and_keeps_matching_while_learning():
     from torch_aif.learners import make_predictor
     torch.manual_seed(0)
@@ -320,6 +329,7 @@ def test_backend_options_are_checked():
         FastAgent(g_v=g_v, h=h, small_gemm_rows=-1)
 
 
+@pytest.mark.slow
 def test_image_goal_and_sensory_action_path_match_eager():
     # the image goal differentiates through the damped pseudo-inverse of J_gv (spd_solve) and
     # the sensory action path through a one-step prediction: both traced and fused
@@ -366,6 +376,7 @@ def _history(agent, obs_list):
 
 
 @pytest.mark.parametrize("batch", [(), (3,)])
+@pytest.mark.slow
 def test_outputs_are_fresh_tensors_every_step(batch):
     # Inductor's stack-allocating C++ wrapper, as shipped, returns graph outputs through one
     # thread-local tensor per output: step t+1 would overwrite the action and belief of step t
@@ -386,6 +397,7 @@ def test_outputs_are_fresh_tensors_every_step(batch):
             torch.testing.assert_close(x, y, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_stack_and_heap_builds_agree_and_the_wrapper_registration_is_restored():
     from torch._inductor.codegen import common
     common.init_backend_registration()
@@ -402,6 +414,7 @@ def test_stack_and_heap_builds_agree_and_the_wrapper_registration_is_restored():
     assert common.device_codegens["cpu"].cpp_wrapper_codegen is before
 
 
+@pytest.mark.slow
 def test_aliased_inputs_on_the_first_call_are_not_compiled_as_aliases():
     # the first (compiling) observation passes one tensor as q and qd, and as v and vd; later
     # ones pass distinct tensors: the graph must not have been specialised on the aliasing
@@ -453,6 +466,7 @@ def test_precision_switch_and_thread_count_reach_the_graph():
     assert len(fast._graphs) == 3                # back to one thread: the first graphs again
 
 
+@pytest.mark.slow
 def test_non_finite_efference_copy_is_dropped_like_eager():
     eager, fast = _pair64((3,))
     obs_list = _observations((3,), torch.float64, 6)

@@ -3,8 +3,9 @@ within 2x of the clean stream's held-out nMSE, never non-finite, with the reject
 
 The stream is a smooth trajectory through a 4-D input space (sums of sinusoids, in time order,
 as a robot's exploration stream is) with a smooth 2-D target; the robot's own ``h`` stream is
-measured by ``bench/bench_faults.py`` (README table). MLP runs in the default selection; the GP
-and LWPR streams take tens of seconds each and are marked slow.
+measured by ``bench/bench_faults.py`` (README table). The MLP's x1e3 case runs in the default
+selection; the other MLP cases (seconds each), the gate-off check and the GP and LWPR streams (tens
+of seconds each) are marked slow.
 """
 import math
 
@@ -71,7 +72,7 @@ CASES = [(k, f) for k in ("mlp", "gp", "lwpr") for f in FAULT_KINDS]
 
 
 @pytest.mark.parametrize("kind,fault", [
-    pytest.param(k, f, marks=[pytest.mark.slow] if k != "mlp" else [], id=f"{k}-{f}")
+    pytest.param(k, f, marks=[pytest.mark.slow] if (k, f) != ("mlp", "x1e3") else [], id=f"{k}-{f}")
     for k, f in CASES])
 def test_one_percent_outliers_cost_at_most_2x(kind, fault):
     x, y, xe, ye = _data(kind)
@@ -104,6 +105,7 @@ def test_one_percent_outliers_cost_at_most_2x(kind, fault):
     assert int(p.gate.n_gated) == st["gated"]
 
 
+@pytest.mark.slow
 def test_without_the_gate_the_same_outliers_break_the_mlp(data):
     """The before picture (so the test above can fail): x1e3 rows wreck the MLP's nMSE."""
     x, y, xe, ye = data

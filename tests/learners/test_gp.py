@@ -128,6 +128,7 @@ def test_float32_model_learns():
     assert e < 1e-2
 
 
+@pytest.mark.slow
 def test_bounded_support_after_many_updates():
     """20k noisy samples into a 50-point budget: the set churns (the target is not describable
     to the noise level by 50 points, so "wrong" points keep arriving) but never grows."""
@@ -272,6 +273,7 @@ def test_bad_shapes_raise():
         GPPredictor(2, 2, unknown_option=1)
 
 
+@pytest.mark.slow
 def test_forgetting_replaces_contradicted_stale_points():
     """After forget_samples, samples of a changed function that the GP gets wrong remove the
     correlated old support points: on the changed function the forgetting GP ends far closer

@@ -73,6 +73,7 @@ def test_cross_function():
     assert nmse < 0.05, f"nMSE {nmse:.3g} ({p.num_rfs} RFs)"
 
 
+@pytest.mark.slow
 def test_distance_metric_adapts_to_curvature():
     """From too-wide fields the leave-one-out gradient narrows them (D grows); off: D fixed."""
     g = torch.Generator().manual_seed(2)
@@ -233,6 +234,7 @@ def test_auto_normalisation_holds_then_learns_in_order():
 
 
 # ------------------------------------------------------------------------ bounds and pruning
+@pytest.mark.slow
 def test_receptive_fields_bounded_with_max_rfs():
     p = LWPRPredictor(3, 2, init_D=50.0, max_rfs=25, norm_in=1.0, norm_out=1.0)
     g = torch.Generator().manual_seed(6)
@@ -247,6 +249,7 @@ def test_receptive_fields_bounded_with_max_rfs():
     assert torch.isfinite(p(torch.randn(4, 3))).all()
 
 
+@pytest.mark.slow
 def test_pruning_removes_overlapping_fields():
     g = torch.Generator().manual_seed(7)
     x = (torch.rand(400, 2, generator=g, dtype=F64) * 2 - 1) * math.pi
@@ -262,6 +265,7 @@ def test_pruning_removes_overlapping_fields():
     assert n[1.0][1] == 0 and n[0.3][1] > 0 and n[0.3][0] < n[1.0][0]
 
 
+@pytest.mark.slow
 def test_meta_learning_runs_and_learns():
     g = torch.Generator().manual_seed(8)
     x = (torch.rand(700, 2, generator=g, dtype=F64) * 2 - 1) * math.pi
@@ -373,6 +377,7 @@ def test_transforms_without_a_prediction_cache_keep_nothing(fresh):
     assert q._pred is not None  # built by the plain call, outside any transform
 
 
+@pytest.mark.slow
 def test_float32_learns_like_float64():
     """Regression: in float32 the leave-one-out term divided by WE^2 with WE clamped to 1e-30,
     which underflows to 0 (0/0 = NaN): every field's metric M became NaN on its first update

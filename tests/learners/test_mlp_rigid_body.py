@@ -65,6 +65,7 @@ def _rigid_body_stream(n_rows, seed, torque=0.3):
     return torch.cat([tau, q, qd], -1), arm.forward_dynamics(q, qd, tau)
 
 
+@pytest.mark.slow
 def test_generalises_to_torques_beyond_those_seen_better_than_the_plain_network():
     """Same stream, chunks, steps and widths; held-out states of the same distribution but twice
     the torques: the structure is affine in the torque by construction, the plain network must
@@ -109,6 +110,7 @@ def test_bad_options_are_one_line_errors():
         _rb().enable_readout_adaptation(100)
 
 
+@pytest.mark.slow
 def test_config_passes_the_urdfs_joint_types():
     """``h.options.structure=rigid_body`` from a config: the prismatic joints of the 4-DOF test
     arm are not encoded as angles; ``g_v`` with it is refused with the config key."""
@@ -126,6 +128,7 @@ def test_config_passes_the_urdfs_joint_types():
         build_predictor(bad.g_v, "g_v", arm, camera, torch.float64)
 
 
+@pytest.mark.slow
 def test_compiled_agent_traces_the_rigid_body_h_and_matches_eager():
     """FastAgent (inductor backend) with a rigid-body ``h`` of one revolute and one prismatic
     joint equals the eager agent over a few steps (the structure uses static index buffers)."""

@@ -38,6 +38,7 @@ def test_fifo_keeps_newest_in_order():
     assert sorted(buf.all()[0][:, 0].tolist()) == list(range(115, 125))
 
 
+@pytest.mark.slow
 def test_reservoir_is_uniform_over_stream():
     # Each of 1000 stream items should be kept with probability cap/1000 = 0.1; over 200 seeds
     # the keep frequency of the first and the last half must both be close to 0.1.

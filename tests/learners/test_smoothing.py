@@ -55,6 +55,7 @@ def _run(arm, noise, window, steps=1500, B=8, seed=0):
     return f, torch.cat(xs), torch.cat(ys)
 
 
+@pytest.mark.slow
 def test_noiseless_samples_match_the_true_h(arm):
     f, x, y = _run(arm, SensorNoise(), window=0.05)
     n = arm.n_dof
@@ -65,6 +66,7 @@ def test_noiseless_samples_match_the_true_h(arm):
     assert float(rel.max()) < 0.02, rel     # the smoothing bias, a few % of the spread at most
 
 
+@pytest.mark.slow
 def test_noise_gain_as_stated_and_far_below_the_central_difference(arm):
     sigma = 0.05
     f, x1, y1 = _run(arm, SensorNoise(qd=sigma), window=0.05, seed=3)

@@ -87,8 +87,8 @@ def _sine_torques(arm, B, k, dt, phase):
     return amp * torch.sin(2 * math.pi * 1.5 * k * dt + phase)
 
 
-@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
-@pytest.mark.parametrize("name", ["default", "arm3dof"])
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", pytest.param("rk4", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", ["default", pytest.param("arm3dof", marks=pytest.mark.slow)])
 def test_trajectory_matches_simulator(name, integrator):
     """1 s of sinusoidal torques (hitting the joint limits: the clamp rule is the same) from the
     same start: MuJoCo and the built-in simulator agree to 1e-4 rad."""
@@ -344,6 +344,7 @@ def test_payload_and_gravity_follow_the_arm():
     assert abs(float(ow.q_true.abs().max()) - loaded) > 1e-3  # the payload mattered
 
 
+@pytest.mark.slow
 def test_missing_gl_backend_is_one_line():
     """A GL backend whose library is missing (OSMesa here) gives a one-line error naming
     MUJOCO_GL and the fix; checked in a subprocess so this process keeps its EGL context."""
@@ -365,6 +366,7 @@ def test_missing_gl_backend_is_one_line():
 
 # ---------------------------------------------------------------------------- config wiring
 @needs_gl
+@pytest.mark.slow
 def test_config_sim_mujoco_builds_the_world():
     from torch_aif.experiments.build import build_arm, build_sim
     from torch_aif.experiments.config import ConfigError, compose
@@ -413,6 +415,7 @@ def test_camera_frames_annotate_and_write_a_gif(tmp_path):
 
 
 @needs_gl
+@pytest.mark.slow
 def test_reach_on_mujoco_writes_camera_gif(tmp_path):
     """reach sim=mujoco end to end (analytic models, 0.1 s): metrics, and camera.gif of arm 0."""
     import json

@@ -15,6 +15,7 @@ def _explore(argv):
     return cli.main("explore", run_explore, argv)
 
 
+@pytest.mark.slow
 def test_explore_end_to_end(tmp_path, capsys):
     rc = _explore(["duration=1", "sim.dt=0.002", f"out_dir={tmp_path}", "name=t", "threads=0"])
     assert rc == 0

@@ -103,6 +103,7 @@ def test_bad_parameters(kwargs, match):
         MatsuokaOscillator(2, **kwargs)
 
 
+@pytest.mark.slow
 def test_default_arm_exploration_covers_without_hammering_limits():
     """The tuned options on the default arm (arm 0) against a plain open-loop oscillator with the
     same gains but no feed-forward or feedback (arm 1), in one batch, 8 s, 4 ms steps.

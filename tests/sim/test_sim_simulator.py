@@ -260,7 +260,8 @@ def test_torque_limit_clamps():
         Simulator(arm, cam, torque_limit=[1.0, 2.0, 3.0])
 
 
-@pytest.mark.parametrize("case", ["pendulum-semi_implicit_euler", "pendulum-rk4", "default_arm-semi_implicit_euler"])
+@pytest.mark.parametrize("case", ["pendulum-semi_implicit_euler", pytest.param("pendulum-rk4", marks=pytest.mark.slow),
+                                  pytest.param("default_arm-semi_implicit_euler", marks=pytest.mark.slow)])
 def test_joint_limit_inelastic_stop(case):
     name, integrator = case.split("-")
     arm, cam = {"pendulum": pendulum, "default_arm": default_arm}[name]()
