@@ -191,6 +191,20 @@ def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: in
         return p.to(dtype=dtype, device=device)
     d_in, d_out = (n, 2) if which == "g_v" else (3 * n, n)
     opts = dict(pcfg.options)
+    if pcfg.kind == "inertial":
+        if which == "g_v":
+            raise ConfigError("g_v.kind: 'inertial' models the dynamics h only; choose mlp, gp, lwpr or analytic for g_v")
+        from torch_aif.learners.inertial import inertial_h
+        try:
+            p = inertial_h(arm, **opts)
+        except (ValueError, TypeError) as e:
+            raise ConfigError(f"h.options: {_msg(e)}") from None
+        if pcfg.gate:
+            try:
+                p.set_gate(**dict(pcfg.gate))
+            except (ValueError, TypeError) as e:
+                raise ConfigError(f"h.gate: {_msg(e)}") from None
+        return p.to(dtype=dtype, device=device)
     if pcfg.kind == "mlp" and "seed" not in opts:
         opts["seed"] = int(seed) + (0 if which == "g_v" else 1)
     if pcfg.kind == "mlp" and opts.get("structure") == "rigid_body" and "revolute" not in opts:

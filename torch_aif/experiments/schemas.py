@@ -11,7 +11,7 @@ Layout (one group per sub-tree, see ``configs/``)::
       robot:  robot/*.yaml     RobotConfig     URDF, end-effector link, gravity, payload, camera
       sim:    sim/*.yaml       SimConfig       dt, integrator, sensor noise per modality, camera rate
       g_v:    g_v/*.yaml       PredictorConfig angles -> pixels  (kind mlp | gp | lwpr | analytic)
-      h:      h/*.yaml         PredictorConfig (a, q, qd) -> qdd (kind mlp | gp | lwpr | analytic)
+      h:      h/*.yaml         PredictorConfig (a, q, qd) -> qdd (kind mlp | gp | lwpr | inertial | analytic)
       agent:  agent/*.yaml     torch_aif.inference.AgentConfig (precisions, rates, goal form)
       learn:                   LearnSettings   exploration + streaming + continual learning
 """
@@ -26,7 +26,7 @@ from typing import Any, Dict, List, Optional
 
 from .config import ConfigError
 
-PREDICTOR_KINDS = ("mlp", "gp", "lwpr", "analytic")
+PREDICTOR_KINDS = ("mlp", "gp", "lwpr", "inertial", "analytic")
 INTEGRATORS = ("rk4", "semi_implicit_euler")
 DTYPES = ("float32", "float64")
 
@@ -352,7 +352,7 @@ class OscillatorConfig:
 # ---------------------------------------------------------------------------- learners
 @dataclass
 class PredictorConfig:
-    """One generative model: ``kind`` in mlp | gp | lwpr | analytic, ``options`` for its
+    """One generative model: ``kind`` in mlp | gp | lwpr | inertial (``h`` only) | analytic, ``options`` for its
     constructor, ``gate`` for its outlier gate (``torch_aif.learners.gate.OutlierGate`` options:
     ``sigma``, ``hard``, ``open_rate``, ``horizon``, ``capacity``, ``min_rows``, ``enabled``;
     empty = the defaults)."""
@@ -369,6 +369,13 @@ class PredictorConfig:
             return
         from torch_aif.learners.gate import OutlierGate
         check_kwargs(prefix + "gate.", OutlierGate.__init__, self.gate, skip=("num_features", "num_outputs"))
+        if self.kind == "inertial":
+            if prefix.rstrip(".").split(".")[-1] == "g_v":
+                raise ConfigError(f"{prefix}kind: 'inertial' models the dynamics h only (it regresses "
+                                  "torques on the inertial parameters); choose mlp, gp, lwpr or analytic for g_v")
+            from torch_aif.learners.inertial import InertialPredictor
+            check_kwargs(prefix + "options.", InertialPredictor.__init__, self.options, skip=("arm",))
+            return
         cls = predictor_class(self.kind)
         if cls is not None:
             check_kwargs(prefix + "options.", cls.__init__, self.options,

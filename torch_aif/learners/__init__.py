@@ -1,9 +1,11 @@
 """Generative models of the body behind one interface (:class:`Predictor`).
 
 ``make_predictor(kind, in_features, out_features, **options)`` builds a learned predictor by
-name (``"mlp" | "gp" | "lwpr"``) so configs can swap learners. The analytic ground truth is not
-a factory kind because it needs the robot: build it with ``analytic_g_v(arm, camera)`` and
-``analytic_h(arm)``.
+name (``"mlp" | "gp" | "lwpr"``) so configs can swap learners. The analytic ground truth and the
+inertial-parameter regression of ``h`` are not factory kinds because they need the robot: build
+them with ``analytic_g_v(arm, camera)``, ``analytic_h(arm)`` and ``inertial_h(arm, **options)``
+(``torch_aif.learners.inertial``: the URDF's kinematics known, masses, inertias and damping
+learned).
 
 Input layouts (see docs/architecture.md): ``g_v``: ``x = q (n) -> v (2)`` pixels;
 ``h``: ``x = cat([a, q, qd]) (3n) -> qdd (n)``.
@@ -15,6 +17,7 @@ import inspect
 
 from .analytic import AnalyticPredictor, analytic_g_v, analytic_h
 from .base import Predictor, RunningNormalizer
+from .inertial import InertialPredictor, inertial_h
 from .mlp import MLPPredictor
 from .replay import ReplayBuffer
 from .stream import ExplorationStream, held_out_trajectory
@@ -80,4 +83,5 @@ def __getattr__(name):  # lazy access to the other helpers' learners
 
 __all__ = ["Predictor", "RunningNormalizer", "make_predictor", "predictor_class", "PREDICTOR_KINDS",
            "MLPPredictor", "ReplayBuffer", "ExplorationStream", "held_out_trajectory", "AnalyticPredictor", "analytic_g_v", "analytic_h",
+           "InertialPredictor", "inertial_h",
            "GPPredictor", "LWPRPredictor"]

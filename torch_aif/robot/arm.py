@@ -642,6 +642,91 @@ class Arm(nn.Module):
         rhs = tau.reshape(-1, n) - self._rnea_core(S, I6, qd2, None, k["a0"], self._crm_map) - self.damping * qd2
         return _spd_solve(M, rhs).reshape(*shape, n)
 
+    # ------------------------------------------------------------------ linear-in-parameters form
+    #: names of a body's 10 standard inertial parameters, in the order of :meth:`inertial_parameters`
+    INERTIAL_PARAMETER_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Ixz", "Iyy", "Iyz", "Izz")
+
+    def inertial_parameters(self) -> torch.Tensor:
+        """The arm's inertial parameters ``theta (n, 10)``, per body in its own frame:
+        ``(m, m c, I_o)`` with ``I_o = (Ixx, Ixy, Ixz, Iyy, Iyz, Izz)`` the inertia about the
+        body-frame origin. ``M qdd + C qd + G`` is linear in them (:meth:`inertial_regressor`)."""
+        I = self.body_inertia
+        iu = torch.tensor([[0, 0], [0, 1], [0, 2], [1, 1], [1, 2], [2, 2]], device=I.device)
+        return torch.cat([self.body_mass[:, None], self.body_first_moment, I[:, iu[:, 0], iu[:, 1]]], -1)
+
+    def _pseudo_inertias(self, theta: torch.Tensor) -> torch.Tensor:
+        """``theta (..., n, 10) -> J (..., n, 4, 4)``, ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]``."""
+        m, h, i6 = theta[..., 0], theta[..., 1:4], theta[..., 4:]
+        xx, xy, xz, yy, yz, zz = i6.unbind(-1)
+        I = torch.stack([torch.stack([xx, xy, xz], -1), torch.stack([xy, yy, yz], -1),
+                         torch.stack([xz, yz, zz], -1)], -2)
+        eye = torch.eye(3, dtype=theta.dtype, device=theta.device)
+        Sig = 0.5 * (xx + yy + zz)[..., None, None] * eye - I
+        top = torch.cat([Sig, h.unsqueeze(-1)], -1)
+        bottom = torch.cat([h, m.unsqueeze(-1)], -1).unsqueeze(-2)
+        return torch.cat([top, bottom], -2)
+
+    def _check_theta(self, theta: torch.Tensor) -> torch.Tensor:
+        if not torch.is_tensor(theta) or theta.shape != (self.n_dof, 10):
+            got = tuple(theta.shape) if torch.is_tensor(theta) else type(theta).__name__
+            raise ValueError(f"theta must be a tensor of shape ({self.n_dof}, 10) (inertial_parameters), got {got}")
+        return theta.to(dtype=self.dtype, device=self.device)
+
+    def inertial_regressor(self, q, qd, qdd, gravity: bool = True) -> torch.Tensor:
+        """The regressor ``Y (..., n, n, 10)`` of rigid-body inverse dynamics:
+        ``M(q) qdd + C(q, qd) qd (+ G(q)) = sum_{k, p} Y[..., :, k, p] theta[k, p]`` for every
+        ``theta`` of :meth:`inertial_parameters` form (without damping ``beta qd``).
+
+        Built from the kinematics only (no inertial buffer is read): RNEA is linear in each
+        body's pseudo-inertia, so with ``V_k``, ``A_k`` the body velocities and accelerations
+        (reference frame) and ``I_kp`` body ``k``'s spatial inertia for the unit parameter ``p``,
+        ``f_kp = I_kp A_k + V_k x* I_kp V_k`` and ``Y[i, k, p] = [k >= i] S_i . f_kp``.
+        (..., n) x3 -> (..., n, n, 10).
+        """
+        q, qd, qdd = self._broadcast(q=q, qd=qd, qdd=qdd)
+        n, shape = self.n_dof, q.shape[:-1]
+        N = int(np.prod(shape)) if shape else 1
+        T, S = self._fast_geometry(q.reshape(-1, n))
+        basis = self._pseudo_inertias(torch.eye(10, dtype=q.dtype, device=q.device))      # (10, 4, 4)
+        T3 = T.reshape(N * n, 1, 4, 4)
+        Jw = torch.matmul(torch.matmul(T3, basis), T3.transpose(-1, -2))                 # (N n, 10, 4, 4)
+        I6 = torch.mm(Jw.reshape(-1, 16), self._J_to_I6).reshape(N, n, 10, 6, 6)
+        sq = S * qd.reshape(N, n, 1)
+        V = sq.cumsum(-2)                                                                # (N, n, 6)
+        Cm = torch.mm(V.reshape(-1, 6), self._crm_map).reshape(N, n, 6, 6)              # crm(V_k)
+        A = (torch.matmul(Cm, sq.unsqueeze(-1)).squeeze(-1) + S * qdd.reshape(N, n, 1)).cumsum(-2)
+        if gravity:
+            A = A + torch.cat([self.gravity.new_zeros(3), -self.gravity])
+        IA = torch.matmul(I6, A[:, :, None, :, None]).squeeze(-1)                        # (N, n, 10, 6)
+        IV = torch.matmul(I6, V[:, :, None, :, None])                                    # (N, n, 10, 6, 1)
+        f = IA - torch.matmul(Cm.transpose(-1, -2).unsqueeze(2), IV).squeeze(-1)
+        Y = torch.einsum("nid,nkpd->nikp", S, f) * self._tril.reshape(1, n, n, 1).transpose(1, 2)
+        return Y.reshape(*shape, n, n, 10)
+
+    def dynamics_with(self, theta: torch.Tensor, q, qd):
+        """``M(q)`` (..., n, n) and ``C(q, qd) qd + G(q)`` (..., n) of this arm's kinematic tree
+        with the inertial parameters ``theta (n, 10)`` in place of its own (no damping).
+
+        ``M_ij = S_i . Ic_max(i,j) S_j`` with the composite inertias ``Ic_k = sum_{l >= k} I_l``
+        (CRBA in the reference frame), the bias by RNEA; differentiable in ``theta``, ``q`` and
+        ``qd``. For ``theta = inertial_parameters()`` they equal :meth:`mass_matrix` and
+        ``bias_forces - damping qd``. ``theta`` need not be physical (a least-squares estimate).
+        """
+        theta = self._check_theta(theta)
+        q, qd = self._broadcast(q=q, qd=qd)
+        n, shape = self.n_dof, q.shape[:-1]
+        T, S = self._fast_geometry(q.reshape(-1, n))
+        I6 = self._spatial_inertias(T, self._pseudo_inertias(theta))                      # (N, n, 6, 6)
+        a0 = torch.cat([self.gravity.new_zeros(3), -self.gravity])
+        bias = self._rnea_core(S, I6, qd.reshape(-1, n), None, a0, self._crm_map)
+        Ic = I6.flip(1).cumsum(1).flip(1)
+        U = torch.matmul(Ic, S.unsqueeze(1).transpose(-1, -2)).transpose(-1, -2)          # (N, k, j, 6) = Ic_k S_j
+        idx = torch.arange(n, device=q.device)
+        kmax = torch.maximum(idx[:, None], idx[None, :])
+        M = (S.unsqueeze(2) * U[:, kmax, idx[None, :]]).sum(-1)
+        M = 0.5 * (M + M.transpose(-1, -2))
+        return M.reshape(*shape, n, n), bias.reshape(*shape, n)
+
     def kinetic_energy(self, q, qd) -> torch.Tensor:
         """``T = 1/2 sum_k V_k^T I_k V_k`` (= ``1/2 qd^T M qd``): (..., n) x2 -> (...,)."""
         q, qd = self._broadcast(q=q, qd=qd)

@@ -1,0 +1,202 @@
+"""InertialPredictor (``h`` by inertial-parameter regression): it learns a body it was not told,
+from the exploration stream, on several arms; derivatives, shapes, dtypes, state, forgetting,
+outliers and its config errors."""
+import copy
+import warnings
+
+import pytest
+import torch
+
+from torch_aif.learners import InertialPredictor, analytic_h, inertial_h
+from torch_aif.learners.stream import ExplorationStream, held_out_trajectory
+from torch_aif.robot import DEFAULT_URDF, Arm
+from torch_aif.sim import scaled_exploration
+
+from pathlib import Path
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+URDFS = {"default": DEFAULT_URDF, "skew3": str(ASSETS / "arm3dof_skew.urdf"),
+         "general4": str(ASSETS / "arm4dof_general.urdf")}
+
+
+def _arm(name, dtype=torch.float64):
+    return Arm.from_urdf(URDFS[name], dtype=dtype)
+
+
+def _osc(arm):
+    return {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in scaled_exploration(arm).items()}
+
+
+def _stream(arm, n_samples, seed=0, qdd_target="true"):
+    st = ExplorationStream(arm, None, batch_shape=(16,), seed=seed, oscillator=_osc(arm), qdd_target=qdd_target)
+    return st.take(n_samples)["h"]
+
+
+def _heldout(arm):
+    ho = held_out_trajectory(arm, None, duration=1.0, oscillator=_osc(arm), seed=12345)
+    ok = ~ho["at_limit"]
+    return ho["x_h"][ok], ho["qdd"][ok]
+
+
+def _nmse(p, x, y):
+    with torch.no_grad():
+        return float((((p(x) - y) ** 2).mean(0) / y.var(0)).mean())
+
+
+@pytest.mark.parametrize("name", [pytest.param("default", marks=pytest.mark.slow), "skew3",
+                                  pytest.param("general4", marks=pytest.mark.slow)])
+def test_learns_the_body_from_the_exploration_stream(name):
+    """Exact targets: the rigid-body model is exact, so what is left is the ridge's pull toward
+    the prior in the weakly excited directions (~5e-6 on the 4-DOF arm at 1,600 samples, ~1e-9 on
+    the others); the finite-difference targets of the real stream leave an O(dt) bias, still far
+    below the MLP's (1e-2 - 1e-1 on these streams)."""
+    arm = _arm(name)
+    x, y = _stream(arm, 1600)
+    xh, yh = _heldout(arm)
+    p = InertialPredictor(arm).double()
+    assert _nmse(p, xh, yh) > 1e-2             # the prior is not the body
+    for s in range(0, x.shape[0], 160):        # online, in chunks
+        p.update(x[s:s + 160], y[s:s + 160])
+    assert _nmse(p, xh, yh) < 1e-4
+    torch.testing.assert_close(p.beta, arm.damping, rtol=0.3, atol=1e-3)   # damping: the least excited
+    xf, yf = _stream(arm, 1600, seed=1, qdd_target="finite_difference")
+    q = InertialPredictor(arm).double()
+    q.update(xf, yf)
+    assert _nmse(q, xh, yh) < 1e-3
+
+
+def test_it_is_not_told_the_body():
+    """The predictor keeps a copy of the kinematics with zero inertias: a change of the arm's
+    masses after construction changes nothing, and two arms that differ only in mass give the
+    same prediction before learning."""
+    arm = _arm("skew3")
+    p = InertialPredictor(arm).double()
+    assert float(p.kinematics.body_mass.abs().sum()) == 0.0 and float(p.kinematics.damping.abs().sum()) == 0.0
+    xh, _ = _heldout(arm)
+    before = p(xh)
+    arm.add_payload(3.0)
+    torch.testing.assert_close(p(xh), before, rtol=0, atol=0)
+
+
+def test_first_and_second_derivatives_match_finite_differences():
+    arm = _arm("general4")
+    p = InertialPredictor(arm).double()
+    x, y = _stream(arm, 800)
+    p.update(x, y)
+    xs = x[:3].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(p, (xs,), eps=1e-6, atol=1e-5, rtol=1e-4)
+    assert torch.autograd.gradgradcheck(p, (xs,), eps=1e-6, atol=1e-4, rtol=1e-3)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+@pytest.mark.parametrize("shape", [(), (1,), (2, 5)])
+def test_shapes_and_dtypes(dtype, shape):
+    arm = _arm("skew3")
+    x, y = _stream(arm, 600)
+    p = InertialPredictor(arm).to(dtype)
+    p.update(x.to(dtype), y.to(dtype))
+    assert p.phi.dtype == torch.float64 and p.A.dtype == torch.float64    # the estimate stays float64
+    xq = x[:10].reshape(-1, 9)[: (1 if not shape else int(torch.tensor(shape).prod()))].reshape(*shape, 9).to(dtype)
+    out = p(xq)
+    assert out.shape == (*shape, 3) and out.dtype == dtype
+    ref = InertialPredictor(arm).double()
+    ref.update(x, y)
+    tol = dict(rtol=2e-3, atol=2e-3 * float(y.abs().max())) if dtype == torch.float32 else dict(rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(out.double(), ref(xq.double()), **tol)
+
+
+def test_state_dict_round_trip_and_forgetting_a_changed_body():
+    arm = _arm("skew3")
+    x, y = _stream(arm, 2000)
+    p = InertialPredictor(arm).double()
+    p.update(x, y)
+    q = InertialPredictor(arm).double()
+    q.load_state_dict(copy.deepcopy(p.state_dict()))
+    xh, yh = _heldout(arm)
+    torch.testing.assert_close(q(xh), p(xh), rtol=0, atol=0)
+    # the body changes (a 1.5 kg payload); a few hundred new samples after forget_samples()
+    # learn it, while without forgetting the old data keep the model near the old body
+    heavy = copy.deepcopy(arm)
+    heavy.add_payload(1.5)
+    xn, yn = _stream(heavy, 320, seed=3)
+    xh2, yh2 = _heldout(heavy)
+    assert q.forget_samples() == int(q.n_seen)
+    q.update(xn, yn)
+    p.update(xn, yn)
+    assert _nmse(q, xh2, yh2) < 0.1 * _nmse(p, xh2, yh2)
+
+
+def test_outlier_rows_are_gated_and_the_model_stays_finite():
+    arm = _arm("skew3")
+    x, y = _stream(arm, 4000, qdd_target="finite_difference")
+    xh, yh = _heldout(arm)
+    clean = InertialPredictor(arm).double()
+    dirty = InertialPredictor(arm).double()
+    g = torch.Generator().manual_seed(0)
+    yb = y.clone()
+    rows = torch.randperm(y.shape[0], generator=g)[: y.shape[0] // 100]
+    yb[rows] *= 1e3
+    gated = 0.0
+    for s in range(0, x.shape[0], 160):
+        clean.update(x[s:s + 160], y[s:s + 160])
+        gated += dirty.update(x[s:s + 160], yb[s:s + 160])["gated"]
+    assert torch.isfinite(dirty.phi).all()
+    assert gated >= 0.9 * rows.numel()
+    assert _nmse(dirty, xh, yh) < 2 * _nmse(clean, xh, yh) + 1e-6
+
+
+def test_bad_options_and_inputs():
+    arm = _arm("default")
+    with pytest.raises(ValueError, match="invalid ridge"):
+        InertialPredictor(arm, ridge=0)
+    with pytest.raises(ValueError, match="invalid forgetting"):
+        InertialPredictor(arm, forgetting=1.5)
+    with pytest.raises(TypeError, match="needs a torch_aif.robot.Arm"):
+        InertialPredictor(object())
+    p = inertial_h(arm)
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., 6\)"):
+        p(torch.zeros(4, 5, dtype=torch.float64))
+
+
+def test_configs_build_it_for_h_and_refuse_it_for_g_v():
+    from torch_aif.experiments.build import build_arm, build_predictor
+    from torch_aif.experiments.config import ConfigError, compose
+    root = Path(__file__).resolve().parents[2] / "configs"
+    cfg = compose("paper", ["h=inertial", "h.options.ridge=1e-7"], root)
+    assert cfg.h.kind == "inertial"
+    h = build_predictor(cfg.h, "h", build_arm(cfg.robot)[0], None, torch.float64)
+    assert isinstance(h, InertialPredictor) and h.ridge == 1e-7
+    with pytest.raises(ConfigError, match=r"g_v\.kind: 'inertial' models the dynamics h only"):
+        compose("paper", ["g_v.kind=inertial"], root)
+    with pytest.raises(ConfigError, match=r"h\.options.*ridgee"):
+        compose("paper", ["h=inertial", "+h.options.ridgee=1"], root)
+
+
+@pytest.mark.slow
+def test_fast_agent_traces_it_and_agrees_with_the_eager_agent():
+    from torch_aif.inference import ActiveInferenceAgent, AgentConfig
+    from torch_aif.inference.fast import FastAgent
+    from torch_aif.learners import analytic_g_v
+    from torch_aif.robot import default_camera
+    arm = _arm("default")
+    h = InertialPredictor(arm).double()
+    x, y = _stream(arm, 800)
+    h.update(x, y)
+    g_v = analytic_g_v(arm, default_camera(arm))
+    cfg = AgentConfig()
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    q0 = torch.full((3, 2), 0.2, dtype=torch.float64)
+    for ag in (eager, fast):
+        ag.reset(q0)
+        ag.set_goal(q_star=torch.tensor([0.1, -0.1], dtype=torch.float64))
+    g = torch.Generator().manual_seed(0)
+    xn, yn = _stream(arm, 400, seed=5)
+    for t in range(20):
+        if t == 10:
+            h.update(xn, yn)            # learning in place: the traced graph must see the new estimate
+        q = q0 + 0.01 * torch.randn(3, 2, generator=g, dtype=torch.float64)
+        obs = {"q": q, "qd": 0.01 * torch.randn(3, 2, generator=g, dtype=torch.float64), "v": g_v(q),
+               "vd": torch.zeros(3, 2, dtype=torch.float64), "visible": torch.ones(3, dtype=torch.bool)}
+        torch.testing.assert_close(fast.step(obs), eager.step(obs), rtol=1e-9, atol=1e-9)
+    assert len(fast._graphs) == 1, "the inertial h must be traced once, not run eagerly or re-traced"

@@ -1,0 +1,199 @@
+"""``h`` by online inertial-parameter regression: the URDF's kinematic tree is known, its masses,
+centres of mass, inertias and joint damping are learned from the stream.
+
+THE MODEL
+---------
+Rigid-body inverse dynamics is linear in each body's 10 standard inertial parameters
+``theta_k = (m, m c, I_o)`` and in the viscous damping ``beta`` (Atkeson, An and Hollerbach,
+"Estimation of inertial parameters of manipulator loads and links", IJRR 1986):
+
+    a = M(q) qdd + C(q, qd) qd + G(q) + beta qd = Y(q, qd, qdd) theta + diag(qd) beta
+
+with the regressor ``Y (n, n, 10)`` built from the kinematics only
+(:meth:`torch_aif.robot.Arm.inertial_regressor`). The predictor keeps a kinematics-only copy of
+the arm (its inertial parameters and damping set to zero, so nothing of the true body leaks in),
+and estimates ``phi = (theta (n, 10), beta (n))``, ``P = 11 n`` numbers, by recursive weighted
+least squares on the torque residual:
+
+    A <- lambda^N A + sum_rows Yw^T Yw,   b <- lambda^N b + sum_rows Yw^T aw
+    phi = (A + rho I)^-1 (b + rho phi_0),  rho = ridge * tr(A) / P
+
+(``Yw = W [Y, diag(qd)]``, ``aw = W a``, ``W = diag(1 / effort_limit)`` so that every joint's
+torque counts relative to its range; ``lambda = forgetting`` per sample, 1 = none). The normal
+equations are float64 whatever the module's dtype. The prior ``phi_0`` is a point mass of
+``prior_mass`` kg at each body's origin with the inertia of a sphere of radius ``prior_radius``
+and no damping; ``rho`` is a relative ridge (default 1e-6), so the prior only fixes the
+directions the data do not excite (combinations that no motion of the chain can reveal leave
+``M`` and the bias unchanged; those a poor exploration misses stay at the prior).
+
+Prediction (paper Eq. 22 with the estimate):
+``qdd = (M_phi(q) + armature I)^-1 (a - C_phi(q, qd) qd - G_phi(q) - beta qd)``, ``x = cat([a, q, qd])
+(..., 3n) -> (..., n)``, smooth in ``x`` to any order (LU solve: the estimate's ``M`` need not
+be positive definite before the data excite every direction).
+
+``forget_samples`` (a change of the body, detected by the change detector) makes the current
+estimate the prior mean and scales ``A`` and ``b`` by ``forget_factor`` (default 0): the new
+body is learned from the next few hundred samples, and what they do not excite stays at the old
+estimate.
+
+What it assumes: a rigid serial chain with viscous joint friction and the URDF's kinematics
+(joint axes and frames), which the project's own world and MuJoCo's simulate. Coulomb friction,
+flexible joints or wrong kinematics are model errors it cannot absorb (a GP or MLP can).
+"""
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from .base import Predictor
+
+
+def _f64(t: torch.Tensor) -> torch.Tensor:
+    return t.to(torch.float64)
+
+
+class InertialPredictor(Predictor):
+    """``h``: ``cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` with learned inertial parameters.
+
+    Args:
+        arm: a :class:`torch_aif.robot.Arm`; only its kinematic tree, joint types, gravity and
+            effort limits are used (a copy, with its inertias and damping zeroed).
+        ridge: relative ridge ``rho / (tr(A) / P)`` toward the prior (> 0).
+        prior_mass, prior_radius: the prior body (kg, m; > 0).
+        forgetting: per-sample forgetting factor ``lambda`` in (0, 1].
+        forget_factor: the weight left to the old data by :meth:`forget_samples`, in [0, 1).
+        armature: added to the diagonal of ``M_phi`` before the solve (>= 0, kg m^2).
+        chunk: rows per regressor evaluation in :meth:`update` (memory bound).
+    """
+
+    kind = "inertial"
+
+    def __init__(self, arm, *, ridge: float = 1e-6, prior_mass: float = 1.0, prior_radius: float = 0.05,
+                 forgetting: float = 1.0, forget_factor: float = 0.0, armature: float = 0.0,
+                 chunk: int = 256):
+        n = getattr(arm, "n_dof", None)
+        if not isinstance(n, int) or not hasattr(arm, "inertial_regressor"):
+            raise TypeError(f"InertialPredictor needs a torch_aif.robot.Arm, got {type(arm).__name__}")
+        super().__init__(3 * n, n)
+        checks = {"ridge": ridge > 0, "prior_mass": prior_mass > 0, "prior_radius": prior_radius > 0,
+                  "forgetting": 0 < forgetting <= 1, "forget_factor": 0 <= forget_factor < 1,
+                  "armature": armature >= 0, "chunk": int(chunk) >= 1}
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"InertialPredictor: invalid {', '.join(bad)} (ridge, prior_mass, prior_radius > 0; "
+                             "0 < forgetting <= 1; 0 <= forget_factor < 1; armature >= 0; chunk >= 1)")
+        self.n = n
+        self.ridge, self.forgetting, self.forget_factor = float(ridge), float(forgetting), float(forget_factor)
+        self.armature, self.chunk = float(armature), int(chunk)
+        kin = copy.deepcopy(arm)
+        with torch.no_grad():
+            for name in ("body_mass", "body_first_moment", "body_inertia", "_base_mass",
+                         "_base_first_moment", "_base_inertia", "damping"):
+                getattr(kin, name).zero_()
+        self.kinematics = kin
+        eff = _f64(arm.effort_limit.detach()).cpu()
+        P = 11 * n
+        prior = torch.zeros(n, 11, dtype=torch.float64)
+        prior[:, 0] = prior_mass
+        i0 = 0.4 * prior_mass * prior_radius ** 2
+        prior[:, 4], prior[:, 7], prior[:, 9] = i0, i0, i0                      # Ixx, Iyy, Izz
+        phi0 = torch.cat([prior[:, :10].reshape(-1), torch.zeros(n, dtype=torch.float64)])
+        self.register_buffer("weight", torch.where(torch.isfinite(eff) & (eff > 0), 1.0 / eff, torch.ones_like(eff)))
+        self.register_buffer("phi0", phi0)
+        self.register_buffer("phi", phi0.clone())
+        self.register_buffer("A", torch.zeros(P, P, dtype=torch.float64))
+        self.register_buffer("b", torch.zeros(P, dtype=torch.float64))
+        self.register_buffer("rows", torch.zeros((), dtype=torch.float64))   # effective (forgotten) rows
+
+    # ------------------------------------------------------------------ parameters
+    @property
+    def theta(self) -> torch.Tensor:
+        """The current estimate of the inertial parameters ``(n, 10)`` (float64)."""
+        return self.phi[:10 * self.n].reshape(self.n, 10)
+
+    @property
+    def beta(self) -> torch.Tensor:
+        """The current estimate of the viscous damping ``(n,)`` (float64)."""
+        return self.phi[10 * self.n:]
+
+    def _apply(self, fn, *args, **kwargs):
+        super()._apply(fn, *args, **kwargs)
+        for name in ("weight", "phi0", "phi", "A", "b", "rows"):   # the estimate stays float64
+            t = getattr(self, name)
+            if t.dtype != torch.float64:
+                setattr(self, name, t.to(torch.float64))
+        return self
+
+    # ------------------------------------------------------------------ forward
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        n = self.n
+        a, q, qd = x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
+        phi = self.phi.to(x.dtype)
+        theta, beta = phi[:10 * n].reshape(n, 10), phi[10 * n:]
+        M, bias = self.kinematics.dynamics_with(theta, q, qd)
+        if self.armature:
+            M = M + self.armature * torch.eye(n, dtype=M.dtype, device=M.device)
+        return torch.linalg.solve(M, (a - bias - beta * qd).unsqueeze(-1)).squeeze(-1)
+
+    # ------------------------------------------------------------------ update
+    def _regressor(self, q, qd, qdd) -> torch.Tensor:
+        """Weighted ``[Y, diag(qd)]`` flattened: (N, n) x3 -> (N, n, 11 n), float64."""
+        n = self.n
+        Y = self.kinematics.inertial_regressor(q, qd, qdd).reshape(-1, n, 10 * n)
+        Yb = torch.diag_embed(qd)
+        return _f64(torch.cat([Y, Yb], -1)) * self.weight[:, None]
+
+    def _update(self, x: torch.Tensor, y: torch.Tensor) -> dict:
+        n, N = self.n, x.shape[0]
+        kdt = self.kinematics.dtype
+        x, y = x.to(kdt), y.to(kdt)
+        if self.forgetting < 1.0:
+            decay = self.forgetting ** N
+            self.A.mul_(decay)
+            self.b.mul_(decay)
+            self.rows.mul_(decay)
+        sse = 0.0
+        for s in range(0, N, self.chunk):
+            xs, ys = x[s:s + self.chunk], y[s:s + self.chunk]
+            Yw = self._regressor(xs[:, n:2 * n], xs[:, 2 * n:], ys).reshape(-1, 11 * n)
+            aw = (_f64(xs[:, :n]) * self.weight).reshape(-1)
+            sse += float(((Yw @ self.phi - aw) ** 2).sum())      # a-priori residual (before this solve)
+            self.A.add_(Yw.T @ Yw)
+            self.b.add_(Yw.T @ aw)
+        self.rows.add_(N)
+        self._solve()
+        return dict(torque_rmse_prior=(sse / (N * n)) ** 0.5, rows=float(self.rows))
+
+    @torch.no_grad()
+    def _solve(self) -> None:
+        P = self.A.shape[0]
+        rho = self.ridge * float(torch.diagonal(self.A).sum()) / P + 1e-300
+        eye = torch.eye(P, dtype=torch.float64, device=self.A.device)
+        phi = torch.linalg.solve(self.A + rho * eye, self.b + rho * self.phi0)
+        if bool(torch.isfinite(phi).all()):
+            self.phi.copy_(phi)
+
+    def forget_samples(self) -> int:
+        """The body changed: the current estimate becomes the prior mean ``phi_0`` and the data so
+        far keep ``forget_factor`` of their weight (default 0: all forgotten). Directions the new
+        samples excite are then learned from them alone, the others stay at the last estimate;
+        mixing the two bodies' data instead gives a compromise that fits neither (on the 3-DOF
+        arm with a 1.5 kg payload, held-out nMSE ~10-4e4 instead of 1e-6). Returns the number of
+        (effective) rows forgotten."""
+        rows = int(round(float(self.rows)))
+        self.phi0.copy_(self.phi)
+        self.A.mul_(self.forget_factor)
+        self.b.mul_(self.forget_factor)
+        self.rows.mul_(self.forget_factor)
+        return rows
+
+    def extra_repr(self) -> str:
+        return (f"{super().extra_repr()}, parameters={11 * self.n}, ridge={self.ridge}, "
+                f"forgetting={self.forgetting}, rows={float(self.rows):.0f}")
+
+
+def inertial_h(arm, **options) -> InertialPredictor:
+    """``h`` (3n -> n) by online inertial-parameter regression on ``arm``'s kinematic tree
+    (:class:`InertialPredictor`; options are its keyword arguments)."""
+    return InertialPredictor(arm, **options)
