@@ -13,6 +13,7 @@ import sys
 import torch
 
 from .config import ConfigError
+from .schemas import ROBOT_KINDS, robot_predictor
 
 
 def torch_dtype(name: str) -> torch.dtype:
@@ -191,20 +192,15 @@ def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: in
         return p.to(dtype=dtype, device=device)
     d_in, d_out = (n, 2) if which == "g_v" else (3 * n, n)
     opts = dict(pcfg.options)
-    if pcfg.kind == "inertial":
-        if which == "g_v":
-            raise ConfigError("g_v.kind: 'inertial' models the dynamics h only; choose mlp, gp, lwpr or analytic for g_v")
-        from torch_aif.learners.inertial import inertial_h
+    if pcfg.kind in ROBOT_KINDS:                   # learners that need the robot's kinematics
+        target, cls = robot_predictor(pcfg.kind)
+        if which != target:
+            raise ConfigError(f"{which}.kind: {pcfg.kind!r} models {target} only; choose mlp, gp, lwpr or analytic")
         try:
-            p = inertial_h(arm, **opts)
+            p = cls(arm, **opts)
         except (ValueError, TypeError) as e:
-            raise ConfigError(f"h.options: {_msg(e)}") from None
-        if pcfg.gate:
-            try:
-                p.set_gate(**dict(pcfg.gate))
-            except (ValueError, TypeError) as e:
-                raise ConfigError(f"h.gate: {_msg(e)}") from None
-        return p.to(dtype=dtype, device=device)
+            raise ConfigError(f"{which}.options: {_msg(e)}") from None
+        return _gated(p, pcfg, which).to(dtype=dtype, device=device)
     if pcfg.kind == "mlp" and "seed" not in opts:
         opts["seed"] = int(seed) + (0 if which == "g_v" else 1)
     if pcfg.kind == "mlp" and opts.get("structure") == "rigid_body" and "revolute" not in opts:
@@ -215,12 +211,17 @@ def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: in
         p = make_predictor(pcfg.kind, d_in, d_out, **opts)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{which}.options: {_msg(e)}") from None
+    return _gated(p, pcfg, which).to(dtype=dtype, device=device)
+
+
+def _gated(p, pcfg, which: str):
+    """``p`` with the outlier gate of ``pcfg.gate`` (empty: the learner's default gate)."""
     if pcfg.gate:
         try:
             p.set_gate(**dict(pcfg.gate))
         except (ValueError, TypeError) as e:
             raise ConfigError(f"{which}.gate: {_msg(e)}") from None
-    return p.to(dtype=dtype, device=device)
+    return p
 
 
 def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bool = False):

@@ -229,11 +229,32 @@ PAPER_NOTES = {"any_robot/default/paper_mlp": "before the goal's integral action
                "any_robot/panda/paper_mlp": "fingers locked, with the goal's integral action"}
 
 
+#: ``paper_<kind>`` names of runs with the learners that know the robot's kinematics
+#: (``h=inertial``, ``g_v=projective``): their own table, ``any_robot_structured``
+STRUCTURED_KINDS = {"structured": "`g_v=projective h=inertial`", "mlpinertial": "`g_v=mlp h=inertial`"}
+
+
 def block_any_robot_learned(res: Results) -> str:
-    """Learned models per robot: one column per ``results/any_robot/<robot>/paper_<kind>.json``."""
+    """Learned models per robot: one column per ``results/any_robot/<robot>/paper_<kind>.json``
+    (the kinds of :data:`STRUCTURED_KINDS` go to :func:`block_any_robot_structured`)."""
+    return _any_robot_columns(res, structured=False)
+
+
+def block_any_robot_structured(res: Results) -> str:
+    """The learners that know the kinematics, per robot: ``results/any_robot/<robot>/paper_structured.json``
+    (and ``paper_mlpinertial.json``)."""
+    return _any_robot_columns(res, structured=True)
+
+
+def _any_robot_columns(res: Results, structured: bool) -> str:
     cols = []
     for s in _paper_stems(res, "any_robot/*/paper_*.json"):
         robot, kind = s.split("/")[1], s.rsplit("_", 1)[1]
+        if (kind in STRUCTURED_KINDS) != structured:
+            continue
+        if structured:
+            cols.append((f"{ROBOT_LABELS.get(robot, robot)}, {STRUCTURED_KINDS[kind]}", s))
+            continue
         note = PAPER_NOTES.get(s)
         cols.append((f"{ROBOT_LABELS.get(robot, robot)}, {kind}" + (f" ({note})" if note else ""), s))
     if not cols:
@@ -478,6 +499,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "paper_head": block_paper_head,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
+    "any_robot_structured": block_any_robot_structured,
     "noisy_online": block_noisy_online,
     "noisy": block_noisy,
     "robust": block_robust,

@@ -10,7 +10,7 @@ Layout (one group per sub-tree, see ``configs/``)::
     <experiment>.yaml          name, out_dir, seed, dtype, ... and a defaults list:
       robot:  robot/*.yaml     RobotConfig     URDF, end-effector link, gravity, payload, camera
       sim:    sim/*.yaml       SimConfig       dt, integrator, sensor noise per modality, camera rate
-      g_v:    g_v/*.yaml       PredictorConfig angles -> pixels  (kind mlp | gp | lwpr | analytic)
+      g_v:    g_v/*.yaml       PredictorConfig angles -> pixels  (kind mlp | gp | lwpr | projective | analytic)
       h:      h/*.yaml         PredictorConfig (a, q, qd) -> qdd (kind mlp | gp | lwpr | inertial | analytic)
       agent:  agent/*.yaml     torch_aif.inference.AgentConfig (precisions, rates, goal form)
       learn:                   LearnSettings   exploration + streaming + continual learning
@@ -26,7 +26,7 @@ from typing import Any, Dict, List, Optional
 
 from .config import ConfigError
 
-PREDICTOR_KINDS = ("mlp", "gp", "lwpr", "inertial", "analytic")
+PREDICTOR_KINDS = ("mlp", "gp", "lwpr", "inertial", "projective", "analytic")
 INTEGRATORS = ("rk4", "semi_implicit_euler")
 DTYPES = ("float32", "float64")
 
@@ -352,7 +352,8 @@ class OscillatorConfig:
 # ---------------------------------------------------------------------------- learners
 @dataclass
 class PredictorConfig:
-    """One generative model: ``kind`` in mlp | gp | lwpr | inertial (``h`` only) | analytic, ``options`` for its
+    """One generative model: ``kind`` in mlp | gp | lwpr | inertial (``h`` only) | projective
+    (``g_v`` only) | analytic, ``options`` for its
     constructor, ``gate`` for its outlier gate (``torch_aif.learners.gate.OutlierGate`` options:
     ``sigma``, ``hard``, ``open_rate``, ``horizon``, ``capacity``, ``min_rows``, ``enabled``;
     empty = the defaults)."""
@@ -369,12 +370,12 @@ class PredictorConfig:
             return
         from torch_aif.learners.gate import OutlierGate
         check_kwargs(prefix + "gate.", OutlierGate.__init__, self.gate, skip=("num_features", "num_outputs"))
-        if self.kind == "inertial":
-            if prefix.rstrip(".").split(".")[-1] == "g_v":
-                raise ConfigError(f"{prefix}kind: 'inertial' models the dynamics h only (it regresses "
-                                  "torques on the inertial parameters); choose mlp, gp, lwpr or analytic for g_v")
-            from torch_aif.learners.inertial import InertialPredictor
-            check_kwargs(prefix + "options.", InertialPredictor.__init__, self.options, skip=("arm",))
+        if self.kind in ROBOT_KINDS:
+            which, cls = robot_predictor(self.kind)
+            if prefix.rstrip(".").split(".")[-1] != which:
+                raise ConfigError(f"{prefix}kind: {self.kind!r} models {which} only ({ROBOT_KINDS[self.kind][2]}); "
+                                  "choose mlp, gp, lwpr or analytic here")
+            check_kwargs(prefix + "options.", cls.__init__, self.options, skip=("arm",))
             return
         cls = predictor_class(self.kind)
         if cls is not None:
@@ -397,6 +398,23 @@ def check_mlp_training(prefix: str, o: Dict[str, Any]) -> None:
     if "structure" in o:   # plain | rigid_body (h only: checked when the model is built)
         from torch_aif.learners.mlp import STRUCTURES
         one_of(prefix, "structure", o["structure"], STRUCTURES)
+
+
+#: learners that need the robot's kinematics: kind -> (the model they learn, module.class, what they learn)
+ROBOT_KINDS = {
+    "inertial": ("h", "torch_aif.learners.inertial.InertialPredictor",
+                 "the inertial parameters of the URDF's bodies, by least squares on the torques"),
+    "projective": ("g_v", "torch_aif.learners.projective.ProjectivePredictor",
+                   "the camera's projection of the URDF's forward kinematics"),
+}
+
+
+def robot_predictor(kind: str):
+    """``(which, class)`` of a learner in :data:`ROBOT_KINDS` (built with the arm as first argument)."""
+    import importlib
+    which, path, _ = ROBOT_KINDS[kind]
+    module, name = path.rsplit(".", 1)
+    return which, getattr(importlib.import_module(module), name)
 
 
 def predictor_class(kind: str):

@@ -2,10 +2,11 @@
 
 ``make_predictor(kind, in_features, out_features, **options)`` builds a learned predictor by
 name (``"mlp" | "gp" | "lwpr"``) so configs can swap learners. The analytic ground truth and the
-inertial-parameter regression of ``h`` are not factory kinds because they need the robot: build
-them with ``analytic_g_v(arm, camera)``, ``analytic_h(arm)`` and ``inertial_h(arm, **options)``
+learners that need the robot's kinematics are not factory kinds: build them with
+``analytic_g_v(arm, camera)``, ``analytic_h(arm)``, ``inertial_h(arm, **options)``
 (``torch_aif.learners.inertial``: the URDF's kinematics known, masses, inertias and damping
-learned).
+learned) and ``projective_g_v(arm, **options)`` (``torch_aif.learners.projective``: the
+forward kinematics known, the camera learned).
 
 Input layouts (see docs/architecture.md): ``g_v``: ``x = q (n) -> v (2)`` pixels;
 ``h``: ``x = cat([a, q, qd]) (3n) -> qdd (n)``.
@@ -18,6 +19,7 @@ import inspect
 from .analytic import AnalyticPredictor, analytic_g_v, analytic_h
 from .base import Predictor, RunningNormalizer
 from .inertial import InertialPredictor, inertial_h
+from .projective import ProjectivePredictor, projective_g_v
 from .mlp import MLPPredictor
 from .replay import ReplayBuffer
 from .stream import ExplorationStream, held_out_trajectory
@@ -83,5 +85,5 @@ def __getattr__(name):  # lazy access to the other helpers' learners
 
 __all__ = ["Predictor", "RunningNormalizer", "make_predictor", "predictor_class", "PREDICTOR_KINDS",
            "MLPPredictor", "ReplayBuffer", "ExplorationStream", "held_out_trajectory", "AnalyticPredictor", "analytic_g_v", "analytic_h",
-           "InertialPredictor", "inertial_h",
+           "InertialPredictor", "inertial_h", "ProjectivePredictor", "projective_g_v",
            "GPPredictor", "LWPRPredictor"]
