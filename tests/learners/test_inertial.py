@@ -166,7 +166,7 @@ def test_configs_build_it_for_h_and_refuse_it_for_g_v():
     assert cfg.h.kind == "inertial"
     h = build_predictor(cfg.h, "h", build_arm(cfg.robot)[0], None, torch.float64)
     assert isinstance(h, InertialPredictor) and h.ridge == 1e-7
-    with pytest.raises(ConfigError, match=r"g_v\.kind: 'inertial' models the dynamics h only"):
+    with pytest.raises(ConfigError, match=r"g_v\.kind: 'inertial' models h only"):
         compose("paper", ["g_v.kind=inertial"], root)
     with pytest.raises(ConfigError, match=r"h\.options.*ridgee"):
         compose("paper", ["h=inertial", "+h.options.ridgee=1"], root)

@@ -42,18 +42,16 @@ flexible joints or wrong kinematics are model errors it cannot absorb (a GP or M
 """
 from __future__ import annotations
 
-import copy
-
 import torch
 
-from .base import Predictor
+from .kinematic import KinematicPredictor
 
 
 def _f64(t: torch.Tensor) -> torch.Tensor:
     return t.to(torch.float64)
 
 
-class InertialPredictor(Predictor):
+class InertialPredictor(KinematicPredictor):
     """``h``: ``cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` with learned inertial parameters.
 
     Args:
@@ -68,14 +66,14 @@ class InertialPredictor(Predictor):
     """
 
     kind = "inertial"
+    FLOAT64_BUFFERS = ("weight", "phi0", "phi", "A", "b", "rows")   # the estimate stays float64
 
     def __init__(self, arm, *, ridge: float = 1e-6, prior_mass: float = 1.0, prior_radius: float = 0.05,
                  forgetting: float = 1.0, forget_factor: float = 0.0, armature: float = 0.0,
                  chunk: int = 256):
         n = getattr(arm, "n_dof", None)
-        if not isinstance(n, int) or not hasattr(arm, "inertial_regressor"):
-            raise TypeError(f"InertialPredictor needs a torch_aif.robot.Arm, got {type(arm).__name__}")
-        super().__init__(3 * n, n)
+        super().__init__(arm, 3 * n if isinstance(n, int) else 1, n if isinstance(n, int) else 1,
+                         required="inertial_regressor")
         checks = {"ridge": ridge > 0, "prior_mass": prior_mass > 0, "prior_radius": prior_radius > 0,
                   "forgetting": 0 < forgetting <= 1, "forget_factor": 0 <= forget_factor < 1,
                   "armature": armature >= 0, "chunk": int(chunk) >= 1}
@@ -83,15 +81,8 @@ class InertialPredictor(Predictor):
         if bad:
             raise ValueError(f"InertialPredictor: invalid {', '.join(bad)} (ridge, prior_mass, prior_radius > 0; "
                              "0 < forgetting <= 1; 0 <= forget_factor < 1; armature >= 0; chunk >= 1)")
-        self.n = n
         self.ridge, self.forgetting, self.forget_factor = float(ridge), float(forgetting), float(forget_factor)
         self.armature, self.chunk = float(armature), int(chunk)
-        kin = copy.deepcopy(arm)
-        with torch.no_grad():
-            for name in ("body_mass", "body_first_moment", "body_inertia", "_base_mass",
-                         "_base_first_moment", "_base_inertia", "damping"):
-                getattr(kin, name).zero_()
-        self.kinematics = kin
         eff = _f64(arm.effort_limit.detach()).cpu()
         P = 11 * n
         prior = torch.zeros(n, 11, dtype=torch.float64)
@@ -116,14 +107,6 @@ class InertialPredictor(Predictor):
     def beta(self) -> torch.Tensor:
         """The current estimate of the viscous damping ``(n,)`` (float64)."""
         return self.phi[10 * self.n:]
-
-    def _apply(self, fn, *args, **kwargs):
-        super()._apply(fn, *args, **kwargs)
-        for name in ("weight", "phi0", "phi", "A", "b", "rows"):   # the estimate stays float64
-            t = getattr(self, name)
-            if t.dtype != torch.float64:
-                setattr(self, name, t.to(torch.float64))
-        return self
 
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -29,14 +29,12 @@ it cannot absorb (an MLP or GP can).
 """
 from __future__ import annotations
 
-import copy
-
 import torch
 
-from .base import Predictor
+from .kinematic import KinematicPredictor
 
 
-class ProjectivePredictor(Predictor):
+class ProjectivePredictor(KinematicPredictor):
     """``g_v``: ``q (..., n) -> v (..., 2)``, a learned projection of the known forward kinematics.
 
     Args:
@@ -46,21 +44,14 @@ class ProjectivePredictor(Predictor):
     """
 
     kind = "projective"
+    FLOAT64_BUFFERS = ("p_c", "p_s", "v_c", "v_s", "S", "P", "eig_ratio")   # the estimate stays float64
 
     def __init__(self, arm, *, forgetting: float = 1.0):
         n = getattr(arm, "n_dof", None)
-        if not isinstance(n, int) or not hasattr(arm, "forward_kinematics"):
-            raise TypeError(f"ProjectivePredictor needs a torch_aif.robot.Arm, got {type(arm).__name__}")
+        super().__init__(arm, n if isinstance(n, int) else 1, 2, required="forward_kinematics")
         if not 0 < forgetting <= 1:
             raise ValueError(f"ProjectivePredictor: invalid forgetting {forgetting} (0 < forgetting <= 1)")
-        super().__init__(n, 2)
-        self.n, self.forgetting = n, float(forgetting)
-        kin = copy.deepcopy(arm)
-        with torch.no_grad():
-            for name in ("body_mass", "body_first_moment", "body_inertia", "_base_mass",
-                         "_base_first_moment", "_base_inertia", "damping"):
-                getattr(kin, name).zero_()
-        self.kinematics = kin
+        self.forgetting = float(forgetting)
         f64 = dict(dtype=torch.float64)
         # normalisation (frozen at the first update): X_n = (p - p_c) / p_s, v_n = (v - v_c) / v_s
         self.register_buffer("p_c", torch.zeros(3, **f64))
@@ -73,14 +64,6 @@ class ProjectivePredictor(Predictor):
         P0[0, 0], P0[1, 1], P0[2, 3] = 1.0, 1.0, 1.0
         self.register_buffer("P", P0)
         self.register_buffer("eig_ratio", torch.zeros((), **f64))   # lambda_min / lambda_2nd (0 = exact)
-
-    def _apply(self, fn, *args, **kwargs):
-        super()._apply(fn, *args, **kwargs)
-        for name in ("p_c", "p_s", "v_c", "v_s", "S", "P", "eig_ratio"):   # the estimate stays float64
-            t = getattr(self, name)
-            if t.dtype != torch.float64:
-                setattr(self, name, t.to(torch.float64))
-        return self
 
     # ------------------------------------------------------------------ forward
     def _forward(self, q: torch.Tensor) -> torch.Tensor:

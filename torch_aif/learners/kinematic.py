@@ -1,0 +1,47 @@
+"""The shared base of the learners that are given the robot's kinematics (``inertial``,
+``projective``): a copy of the arm that keeps its kinematic tree and drops what they learn, and
+estimates that stay float64 whatever the module's dtype."""
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from .base import Predictor
+
+#: the Arm buffers that describe the body's inertia and friction (zeroed in the kinematics copy)
+BODY_BUFFERS = ("body_mass", "body_first_moment", "body_inertia", "_base_mass", "_base_first_moment",
+                "_base_inertia", "damping")
+
+
+def kinematics_copy(arm):
+    """A deep copy of ``arm`` with every inertial parameter and the damping set to zero: its
+    kinematics (joint axes, frames, limits, gravity) are the arm's, its body is nobody's."""
+    kin = copy.deepcopy(arm)
+    with torch.no_grad():
+        for name in BODY_BUFFERS:
+            getattr(kin, name).zero_()
+    return kin
+
+
+class KinematicPredictor(Predictor):
+    """A :class:`Predictor` built on ``arm``'s kinematics (``self.kinematics``, a
+    :func:`kinematics_copy`). The buffers named in ``FLOAT64_BUFFERS`` (the estimate and its
+    normal equations) stay float64 through ``.to(dtype)``."""
+
+    FLOAT64_BUFFERS: tuple = ()
+
+    def __init__(self, arm, in_features: int, out_features: int, required: str):
+        if not isinstance(getattr(arm, "n_dof", None), int) or not hasattr(arm, required):
+            raise TypeError(f"{type(self).__name__} needs a torch_aif.robot.Arm, got {type(arm).__name__}")
+        super().__init__(in_features, out_features)
+        self.n = int(arm.n_dof)
+        self.kinematics = kinematics_copy(arm)
+
+    def _apply(self, fn, *args, **kwargs):
+        super()._apply(fn, *args, **kwargs)
+        for name in self.FLOAT64_BUFFERS:
+            t = getattr(self, name)
+            if t.dtype != torch.float64:
+                setattr(self, name, t.to(torch.float64))
+        return self
