@@ -38,13 +38,40 @@ def _heldout(arm):
     return ho["x_h"][ok], ho["qdd"][ok]
 
 
+def _random_rows(arm, n, seed=0):
+    """``(x = (a, q, qd), y = qdd)`` at random states (q in the ranges, torques within a third of
+    the effort limits) with the exact ``h``: no simulation, every parameter excited."""
+    g = torch.Generator().manual_seed(seed)
+    lo = torch.clamp(arm.q_lower, min=-3.0)
+    hi = torch.clamp(arm.q_upper, max=3.0)
+    q = lo + (hi - lo) * torch.rand(n, arm.n_dof, generator=g, dtype=arm.dtype)
+    qd = torch.randn(n, arm.n_dof, generator=g, dtype=arm.dtype)
+    eff = torch.where(torch.isfinite(arm.effort_limit), arm.effort_limit, torch.full_like(arm.effort_limit, 10.0))
+    a = eff / 3 * (2 * torch.rand(n, arm.n_dof, generator=g, dtype=arm.dtype) - 1)
+    with torch.no_grad():
+        return torch.cat([a, q, qd], -1), arm.forward_dynamics(q, qd, a)
+
+
 def _nmse(p, x, y):
     with torch.no_grad():
         return float((((p(x) - y) ** 2).mean(0) / y.var(0)).mean())
 
 
-@pytest.mark.parametrize("name", [pytest.param("default", marks=pytest.mark.slow), "skew3",
-                                  pytest.param("general4", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", ["default", "skew3", "general4"])
+def test_learns_the_body_exactly_from_exact_rows(name):
+    arm = _arm(name)
+    x, y = _random_rows(arm, 400)
+    xh, yh = _random_rows(arm, 300, seed=1)
+    p = InertialPredictor(arm).double()
+    assert _nmse(p, xh, yh) > 1e-2             # the prior is not the body
+    for s in range(0, 400, 40):
+        p.update(x[s:s + 40], y[s:s + 40])
+    assert _nmse(p, xh, yh) < 1e-9
+    torch.testing.assert_close(p.beta, arm.damping, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["default", "skew3", "general4"])
 def test_learns_the_body_from_the_exploration_stream(name):
     """Exact targets: the rigid-body model is exact, so what is left is the ridge's pull toward
     the prior in the weakly excited directions (~5e-6 on the 4-DOF arm at 1,600 samples, ~1e-9 on
@@ -72,7 +99,7 @@ def test_it_is_not_told_the_body():
     arm = _arm("skew3")
     p = InertialPredictor(arm).double()
     assert float(p.kinematics.body_mass.abs().sum()) == 0.0 and float(p.kinematics.damping.abs().sum()) == 0.0
-    xh, _ = _heldout(arm)
+    xh, _ = _random_rows(arm, 50)
     before = p(xh)
     arm.add_payload(3.0)
     torch.testing.assert_close(p(xh), before, rtol=0, atol=0)
@@ -81,7 +108,7 @@ def test_it_is_not_told_the_body():
 def test_first_and_second_derivatives_match_finite_differences():
     arm = _arm("general4")
     p = InertialPredictor(arm).double()
-    x, y = _stream(arm, 800)
+    x, y = _random_rows(arm, 300)
     p.update(x, y)
     xs = x[:3].clone().requires_grad_(True)
     assert torch.autograd.gradcheck(p, (xs,), eps=1e-6, atol=1e-5, rtol=1e-4)
@@ -92,7 +119,7 @@ def test_first_and_second_derivatives_match_finite_differences():
 @pytest.mark.parametrize("shape", [(), (1,), (2, 5)])
 def test_shapes_and_dtypes(dtype, shape):
     arm = _arm("skew3")
-    x, y = _stream(arm, 600)
+    x, y = _random_rows(arm, 300)
     p = InertialPredictor(arm).to(dtype)
     p.update(x.to(dtype), y.to(dtype))
     assert p.phi.dtype == torch.float64 and p.A.dtype == torch.float64    # the estimate stays float64
@@ -105,6 +132,7 @@ def test_shapes_and_dtypes(dtype, shape):
     torch.testing.assert_close(out.double(), ref(xq.double()), **tol)
 
 
+@pytest.mark.slow
 def test_state_dict_round_trip_and_forgetting_a_changed_body():
     arm = _arm("skew3")
     x, y = _stream(arm, 2000)
@@ -112,7 +140,7 @@ def test_state_dict_round_trip_and_forgetting_a_changed_body():
     p.update(x, y)
     q = InertialPredictor(arm).double()
     q.load_state_dict(copy.deepcopy(p.state_dict()))
-    xh, yh = _heldout(arm)
+    xh, yh = _heldout(arm)   # a stream, not random rows: forgetting matters where the data are poor
     torch.testing.assert_close(q(xh), p(xh), rtol=0, atol=0)
     # the body changes (a 1.5 kg payload); a few hundred new samples after forget_samples()
     # learn it, while without forgetting the old data keep the model near the old body
@@ -128,8 +156,8 @@ def test_state_dict_round_trip_and_forgetting_a_changed_body():
 
 def test_outlier_rows_are_gated_and_the_model_stays_finite():
     arm = _arm("skew3")
-    x, y = _stream(arm, 4000, qdd_target="finite_difference")
-    xh, yh = _heldout(arm)
+    x, y = _random_rows(arm, 3000)
+    xh, yh = _random_rows(arm, 300, seed=1)
     clean = InertialPredictor(arm).double()
     dirty = InertialPredictor(arm).double()
     g = torch.Generator().manual_seed(0)

@@ -16,14 +16,15 @@ and estimates ``phi = (theta (n, 10), beta (n))``, ``P = 11 n`` numbers, by recu
 least squares on the torque residual:
 
     A <- lambda^N A + sum_rows Yw^T Yw,   b <- lambda^N b + sum_rows Yw^T aw
-    phi = (A + rho I)^-1 (b + rho phi_0),  rho = ridge * tr(A) / P
+    phi = (A + R)^-1 (b + R phi_0),  R = ridge * diag(A_pp + 1e-6 mean_p A_pp)
 
 (``Yw = W [Y, diag(qd)]``, ``aw = W a``, ``W = diag(1 / effort_limit)`` so that every joint's
 torque counts relative to its range; ``lambda = forgetting`` per sample, 1 = none). The normal
 equations are float64 whatever the module's dtype. The prior ``phi_0`` is a point mass of
 ``prior_mass`` kg at each body's origin with the inertia of a sphere of radius ``prior_radius``
-and no damping; ``rho`` is a relative ridge (default 1e-6), so the prior only fixes the
-directions the data do not excite (combinations that no motion of the chain can reveal leave
+and no damping; ``R`` is a ridge relative to each parameter's own information (default 1e-6,
+scale-free in the parameters' different units), so the prior only fixes the directions the data
+do not excite (combinations that no motion of the chain can reveal leave
 ``M`` and the bias unchanged; those a poor exploration misses stay at the prior).
 
 Prediction (paper Eq. 22 with the estimate):
@@ -57,7 +58,7 @@ class InertialPredictor(KinematicPredictor):
     Args:
         arm: a :class:`torch_aif.robot.Arm`; only its kinematic tree, joint types, gravity and
             effort limits are used (a copy, with its inertias and damping zeroed).
-        ridge: relative ridge ``rho / (tr(A) / P)`` toward the prior (> 0).
+        ridge: ridge toward the prior, relative to each parameter's diagonal of ``A`` (> 0).
         prior_mass, prior_radius: the prior body (kg, m; > 0).
         forgetting: per-sample forgetting factor ``lambda`` in (0, 1].
         forget_factor: the weight left to the old data by :meth:`forget_samples`, in [0, 1).
@@ -150,10 +151,9 @@ class InertialPredictor(KinematicPredictor):
 
     @torch.no_grad()
     def _solve(self) -> None:
-        P = self.A.shape[0]
-        rho = self.ridge * float(torch.diagonal(self.A).sum()) / P + 1e-300
-        eye = torch.eye(P, dtype=torch.float64, device=self.A.device)
-        phi = torch.linalg.solve(self.A + rho * eye, self.b + rho * self.phi0)
+        d = torch.diagonal(self.A)
+        rho = self.ridge * (d + 1e-6 * d.mean()) + 1e-300   # per parameter: scale-free in its units
+        phi = torch.linalg.solve(self.A + torch.diag(rho), self.b + rho * self.phi0)
         if bool(torch.isfinite(phi).all()):
             self.phi.copy_(phi)
 
