@@ -43,4 +43,8 @@ for robot in ur5 panda; do
   done
   cp "runs/reach/s9_${robot}_noisy_structured/learn/metrics.json" "results/any_robot/$robot/learn_noisy_structured.json"
 done
+# Adaptation on a second arm (0.5 kg payload at 5 s) with the structured learners
+python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial progress=false \
+  figures=false name=s9_arm3dof_adapt_structured
+cp runs/adapt/s9_arm3dof_adapt_structured/metrics.json results/any_robot/arm3dof/adapt_structured.json
 python train/readme_tables.py
