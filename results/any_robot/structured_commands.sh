@@ -43,6 +43,12 @@ for robot in ur5 panda; do
   done
   cp "runs/reach/s9_${robot}_noisy_structured/learn/metrics.json" "results/any_robot/$robot/learn_noisy_structured.json"
 done
+# The UR5's perceive stage with the analytic models: 2 s, and 1.2 s logged at every step (the
+# belief loses the arm when the shoulder pan spins at ~26 rad/s: qd in its trajectory.npz)
+python train/perceive.py robot=ur5 predictor=analytic duration=2.0 progress=false name=s9_ur5_analytic
+python train/perceive.py robot=ur5 predictor=analytic duration=1.2 log_period=0.001 progress=false name=s9_ur5_analytic_fine
+cp runs/perceive/s9_ur5_analytic/metrics.json results/any_robot/ur5/perceive_analytic.json
+cp runs/perceive/s9_ur5_analytic_fine/metrics.json results/any_robot/ur5/perceive_analytic_1p2s.json
 # Adaptation on a second arm (0.5 kg payload at 5 s) with the structured learners
 python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial progress=false \
   figures=false name=s9_arm3dof_adapt_structured
