@@ -193,9 +193,7 @@ def build_predictor(pcfg, which: str, arm, camera, dtype, device="cpu", seed: in
     d_in, d_out = (n, 2) if which == "g_v" else (3 * n, n)
     opts = dict(pcfg.options)
     if pcfg.kind in ROBOT_KINDS:                   # learners that need the robot's kinematics
-        target, cls = robot_predictor(pcfg.kind)
-        if which != target:
-            raise ConfigError(f"{which}.kind: {pcfg.kind!r} models {target} only; choose mlp, gp, lwpr or analytic")
+        cls = robot_predictor(pcfg.kind, which, f"{which}.")
         try:
             p = cls(arm, **opts)
         except (ValueError, TypeError) as e:

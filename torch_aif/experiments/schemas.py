@@ -371,10 +371,7 @@ class PredictorConfig:
         from torch_aif.learners.gate import OutlierGate
         check_kwargs(prefix + "gate.", OutlierGate.__init__, self.gate, skip=("num_features", "num_outputs"))
         if self.kind in ROBOT_KINDS:
-            which, cls = robot_predictor(self.kind)
-            if prefix.rstrip(".").split(".")[-1] != which:
-                raise ConfigError(f"{prefix}kind: {self.kind!r} models {which} only ({ROBOT_KINDS[self.kind][2]}); "
-                                  "choose mlp, gp, lwpr or analytic here")
+            cls = robot_predictor(self.kind, prefix.rstrip(".").split(".")[-1], prefix)
             check_kwargs(prefix + "options.", cls.__init__, self.options, skip=("arm",))
             return
         cls = predictor_class(self.kind)
@@ -409,12 +406,15 @@ ROBOT_KINDS = {
 }
 
 
-def robot_predictor(kind: str):
-    """``(which, class)`` of a learner in :data:`ROBOT_KINDS` (built with the arm as first argument)."""
+def robot_predictor(kind: str, which: str, prefix: str):
+    """The class of a learner in :data:`ROBOT_KINDS` (built with the arm as first argument), or a
+    ConfigError (``<prefix>kind: ...``) when it does not model ``which`` (``g_v`` or ``h``)."""
     import importlib
-    which, path, _ = ROBOT_KINDS[kind]
+    target, path, what = ROBOT_KINDS[kind]
+    if which != target:
+        raise ConfigError(f"{prefix}kind: {kind!r} models {target} only ({what}); choose mlp, gp, lwpr or analytic here")
     module, name = path.rsplit(".", 1)
-    return which, getattr(importlib.import_module(module), name)
+    return getattr(importlib.import_module(module), name)
 
 
 def predictor_class(kind: str):

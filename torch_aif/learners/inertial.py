@@ -72,9 +72,8 @@ class InertialPredictor(KinematicPredictor):
     def __init__(self, arm, *, ridge: float = 1e-6, prior_mass: float = 1.0, prior_radius: float = 0.05,
                  forgetting: float = 1.0, forget_factor: float = 0.0, armature: float = 0.0,
                  chunk: int = 256):
-        n = getattr(arm, "n_dof", None)
-        super().__init__(arm, 3 * n if isinstance(n, int) else 1, n if isinstance(n, int) else 1,
-                         required="inertial_regressor")
+        n = self.joints_of(arm, "inertial_regressor")
+        super().__init__(arm, 3 * n, n)
         checks = {"ridge": ridge > 0, "prior_mass": prior_mass > 0, "prior_radius": prior_radius > 0,
                   "forgetting": 0 < forgetting <= 1, "forget_factor": 0 <= forget_factor < 1,
                   "armature": armature >= 0, "chunk": int(chunk) >= 1}
@@ -86,11 +85,11 @@ class InertialPredictor(KinematicPredictor):
         self.armature, self.chunk = float(armature), int(chunk)
         eff = _f64(arm.effort_limit.detach()).cpu()
         P = 11 * n
-        prior = torch.zeros(n, 11, dtype=torch.float64)
+        prior = torch.zeros(n, 10, dtype=torch.float64)
         prior[:, 0] = prior_mass
         i0 = 0.4 * prior_mass * prior_radius ** 2
         prior[:, 4], prior[:, 7], prior[:, 9] = i0, i0, i0                      # Ixx, Iyy, Izz
-        phi0 = torch.cat([prior[:, :10].reshape(-1), torch.zeros(n, dtype=torch.float64)])
+        phi0 = torch.cat([prior.reshape(-1), torch.zeros(n, dtype=torch.float64)])
         self.register_buffer("weight", torch.where(torch.isfinite(eff) & (eff > 0), 1.0 / eff, torch.ones_like(eff)))
         self.register_buffer("phi0", phi0)
         self.register_buffer("phi", phi0.clone())

@@ -31,9 +31,16 @@ class KinematicPredictor(Predictor):
 
     FLOAT64_BUFFERS: tuple = ()
 
-    def __init__(self, arm, in_features: int, out_features: int, required: str):
-        if not isinstance(getattr(arm, "n_dof", None), int) or not hasattr(arm, required):
-            raise TypeError(f"{type(self).__name__} needs a torch_aif.robot.Arm, got {type(arm).__name__}")
+    @classmethod
+    def joints_of(cls, arm, required: str) -> int:
+        """``arm.n_dof``, or a one-line TypeError if ``arm`` is not an Arm with method ``required``
+        (call it before ``__init__``: the feature sizes depend on it)."""
+        n = getattr(arm, "n_dof", None)
+        if not isinstance(n, int) or not hasattr(arm, required):
+            raise TypeError(f"{cls.__name__} needs a torch_aif.robot.Arm, got {type(arm).__name__}")
+        return n
+
+    def __init__(self, arm, in_features: int, out_features: int):
         super().__init__(in_features, out_features)
         self.n = int(arm.n_dof)
         self.kinematics = kinematics_copy(arm)

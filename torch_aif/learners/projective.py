@@ -47,8 +47,7 @@ class ProjectivePredictor(KinematicPredictor):
     FLOAT64_BUFFERS = ("p_c", "p_s", "v_c", "v_s", "S", "P", "eig_ratio")   # the estimate stays float64
 
     def __init__(self, arm, *, forgetting: float = 1.0):
-        n = getattr(arm, "n_dof", None)
-        super().__init__(arm, n if isinstance(n, int) else 1, 2, required="forward_kinematics")
+        super().__init__(arm, self.joints_of(arm, "forward_kinematics"), 2)
         if not 0 < forgetting <= 1:
             raise ValueError(f"ProjectivePredictor: invalid forgetting {forgetting} (0 < forgetting <= 1)")
         self.forgetting = float(forgetting)
@@ -67,8 +66,12 @@ class ProjectivePredictor(KinematicPredictor):
 
     # ------------------------------------------------------------------ forward
     def _forward(self, q: torch.Tensor) -> torch.Tensor:
-        dt = q.dtype
-        X = (self.kinematics.forward_kinematics(q) - self.p_c.to(dt)) / self.p_s.to(dt)
+        return self._project(self.kinematics.forward_kinematics(q))
+
+    def _project(self, p: torch.Tensor) -> torch.Tensor:
+        """World points ``p (N, 3)`` -> pixels ``(N, 2)`` by the current projection."""
+        dt = p.dtype
+        X = (p - self.p_c.to(dt)) / self.p_s.to(dt)
         P = self.P.to(dt)
         hom = X @ P[:, :3].T + P[:, 3]                       # (N, 3)
         uv = hom[:, :2] / hom[:, 2:]
@@ -101,7 +104,7 @@ class ProjectivePredictor(KinematicPredictor):
             self.P.copy_(P)
             self.eig_ratio.copy_(lam[0].clamp_min(0) / lam[1].clamp_min(1e-300))
         with torch.no_grad():
-            err = (self._forward(q.to(self.kinematics.dtype)).to(torch.float64) - v).norm(dim=-1)
+            err = (self._project(p) - v).norm(dim=-1)      # the kinematics of this batch, once
         return dict(pixel_rmse=float(err.pow(2).mean().sqrt()), eig_ratio=float(self.eig_ratio))
 
     def forget_samples(self) -> int:

@@ -685,8 +685,8 @@ class Arm(nn.Module):
         """
         q, qd, qdd = self._broadcast(q=q, qd=qd, qdd=qdd)
         n, shape = self.n_dof, q.shape[:-1]
-        N = int(np.prod(shape)) if shape else 1
         T, S = self._fast_geometry(q.reshape(-1, n))
+        N = T.shape[0]
         basis = self._pseudo_inertias(torch.eye(10, dtype=q.dtype, device=q.device))      # (10, 4, 4)
         T3 = T.reshape(N * n, 1, 4, 4)
         Jw = torch.matmul(torch.matmul(T3, basis), T3.transpose(-1, -2))                 # (N n, 10, 4, 4)
