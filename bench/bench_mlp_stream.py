@@ -89,15 +89,38 @@ def make_stream(urdf: str, n_samples: int, arms: int, heldout: float, seed: int 
             dict(n_dof=arm.n_dof, sim_time=k * dt))
 
 
+def cached_stream(args, n_samples: int):
+    """``(name, d)``: the stream of ``make_stream`` for ``args.robot`` / ``args.urdf`` with
+    ``args.arms`` and ``args.heldout``, ``d = dict(key, x, y, xe, ye, info)``, read from
+    ``args.cache`` (a format with ``{name}`` and ``{arms}``; empty: none) when it holds at least
+    ``n_samples`` samples of the same stream, else made and saved there."""
+    name = args.robot or Path(args.urdf).stem
+    cache = args.cache.format(name=name, arms=args.arms) if args.cache else ""
+    key = dict(urdf=args.robot or args.urdf, arms=args.arms, heldout=args.heldout, version=1)
+    d = torch.load(cache) if cache and os.path.exists(cache) else None
+    if d is None or d["key"] != key or d["x"].shape[0] < n_samples:
+        t0 = time.perf_counter()
+        x, y, xe, ye, info = make_stream(args.urdf, n_samples, args.arms, args.heldout, robot=args.robot)
+        d = dict(key=key, x=x, y=y, xe=xe, ye=ye, info=info)
+        print(f"[data] {name}: {x.shape[0]} h samples ({args.arms} arms x {info['sim_time']:.1f} s), "
+              f"held-out {xe.shape[0]} points, in {time.perf_counter() - t0:.0f} s")
+        if cache:
+            os.makedirs(os.path.dirname(cache), exist_ok=True)
+            torch.save(d, cache)
+    else:
+        print(f"[data] loaded {cache}")
+    return name, d
+
+
 def nmse(pred: torch.Tensor, y: torch.Tensor) -> float:
     """``mean_j MSE_j / Var_j(y)`` (as ``learn``'s held-out score)."""
     var = y.var(0, unbiased=False).clamp_min(1e-12)
     return float((((pred - y) ** 2).mean(0) / var).mean())
 
 
-def run_row(opts: dict, x, y, xe, ye, chunk: int, checkpoints, dtype, seed: int = 0):
-    p = MLPPredictor(x.shape[1], y.shape[1], seed=seed, **opts).to(dtype)
-    x, y, xe = x.to(dtype), y.to(dtype), xe.to(dtype)
+def feed(p, x, y, xe, ye, chunk: int, checkpoints):
+    """Stream ``x, y`` to predictor ``p`` in chunks of ``chunk``, in order; returns ``(scores
+    {checkpoint: held-out nMSE}, samples/s of update wall time, samples/s of update CPU time)``."""
     scores, t_upd, c_upd, n, k = {}, 0.0, 0.0, 0, 0
     for i in range(0, checkpoints[-1], chunk):
         xb, yb = x[i:i + chunk], y[i:i + chunk]
@@ -110,7 +133,13 @@ def run_row(opts: dict, x, y, xe, ye, chunk: int, checkpoints, dtype, seed: int 
             with torch.no_grad():
                 scores[checkpoints[k]] = nmse(p(xe).double(), ye.double())
             k += 1
-    return p, scores, n / t_upd, n / c_upd
+    return scores, n / t_upd, n / c_upd
+
+
+def run_row(opts: dict, x, y, xe, ye, chunk: int, checkpoints, dtype, seed: int = 0):
+    p = MLPPredictor(x.shape[1], y.shape[1], seed=seed, **opts).to(dtype)
+    x, y, xe = x.to(dtype), y.to(dtype), xe.to(dtype)
+    return (p, *feed(p, x, y, xe, ye, chunk, checkpoints))
 
 
 def main(argv=None):
@@ -131,21 +160,7 @@ def main(argv=None):
     checkpoints = sorted(int(s) for s in args.samples.split(","))
     dtype = getattr(torch, args.dtype)
 
-    name = args.robot or Path(args.urdf).stem
-    cache = args.cache.format(name=name, arms=args.arms) if args.cache else ""
-    key = dict(urdf=args.robot or args.urdf, arms=args.arms, heldout=args.heldout, version=1)
-    d = torch.load(cache) if cache and os.path.exists(cache) else None
-    if d is None or d["key"] != key or d["x"].shape[0] < checkpoints[-1]:
-        t0 = time.perf_counter()
-        x, y, xe, ye, info = make_stream(args.urdf, checkpoints[-1], args.arms, args.heldout, robot=args.robot)
-        d = dict(key=key, x=x, y=y, xe=xe, ye=ye, info=info)
-        print(f"[data] {name}: {x.shape[0]} h samples ({args.arms} arms x {info['sim_time']:.1f} s), "
-              f"held-out {xe.shape[0]} points, in {time.perf_counter() - t0:.0f} s")
-        if cache:
-            os.makedirs(os.path.dirname(cache), exist_ok=True)
-            torch.save(d, cache)
-    else:
-        print(f"[data] loaded {cache}")
+    name, d = cached_stream(args, checkpoints[-1])
 
     rows = []
     for r in [r for r in args.rows.split(",") if r]:

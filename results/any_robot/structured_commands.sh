@@ -9,20 +9,9 @@
 # A run directory that exists is resumed (a finished run is not re-run): delete runs/paper/s9_* to start afresh.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-copy() {  # copy <run name> <results dir> <kind>
-  local run="runs/paper/$1" out="results/any_robot/$2"
-  mkdir -p "$out"
-  cp "$run/metrics.json" "$out/paper_$3.json"
-  for st in learn perceive reach_joint reach_image; do
-    cp "$run/$st/metrics.json" "$out/paper_$3_$st.json"
-  done
-}
+source results/any_robot/common.sh
 for robot in default arm3dof ur5 panda; do
-  case $robot in
-    default) RO="" ;;
-    arm3dof) RO="robot.urdf=tests/assets/arm3dof_skew.urdf" ;;
-    *)       RO="robot=$robot" ;;
-  esac
+  RO=$(robot_override $robot)
   python train/paper.py $RO g_v=projective h=inertial progress=false name=s9_${robot}_structured
   copy s9_${robot}_structured $robot structured
 done
@@ -53,4 +42,12 @@ cp runs/perceive/s9_ur5_analytic_fine/metrics.json results/any_robot/ur5/perceiv
 python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial progress=false \
   figures=false name=s9_arm3dof_adapt_structured
 cp runs/adapt/s9_arm3dof_adapt_structured/metrics.json results/any_robot/arm3dof/adapt_structured.json
+# ... with the change prior (prior_rows=100, the default now) and the trust region, and with
+# prior_rows=0, 12.5 s each (session 10; the run above predates both)
+python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial duration=12.5 \
+  progress=false name=s10_arm3dof_adapt_prior100
+python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial duration=12.5 \
+  h.options.prior_rows=0 progress=false name=s10_arm3dof_adapt_prior0
+cp runs/adapt/s10_arm3dof_adapt_prior100/metrics.json results/any_robot/arm3dof/adapt_structured_prior100_12s.json
+cp runs/adapt/s10_arm3dof_adapt_prior0/metrics.json results/any_robot/arm3dof/adapt_structured_prior0_12s.json
 python train/readme_tables.py

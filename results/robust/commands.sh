@@ -31,3 +31,13 @@ python train/adapt.py predictor=mlp progress=false pretrained=runs/learn/robust_
 cp runs/adapt/robust_adapt_gate/metrics.json results/robust/default/adapt_mlp_gate.json
 cp runs/adapt/robust_adapt_nogate/metrics.json results/robust/default/adapt_mlp_nogate.json
 cp runs/adapt/robust_adapt_ki1/metrics.json results/robust/default/adapt_mlp_gate_goal_ki1.json
+# the 3-DOF arm with the learners that know the kinematics (g_v=projective h=inertial), learned
+# under the noise, then the same two reaches (noisy; noisy + 0.1 % glitches, online learning on)
+S="g_v=projective h=inertial robot.urdf=tests/assets/arm3dof_skew.urdf"
+python train/learn.py $S $N $L name=robust_arm3dof_structured
+R="$S $N agent=noisy goal.n_random=10 figures=false pretrained=runs/learn/robust_arm3dof_structured"
+python train/reach.py $R name=robust_arm3dof_structured_noisy
+python train/reach.py $R $G name=robust_arm3dof_structured_glitch
+for r in learn/robust_arm3dof_structured reach/robust_arm3dof_structured_noisy reach/robust_arm3dof_structured_glitch; do
+  cp "runs/$r/metrics.json" "results/robust/arm3dof/$(basename "$r").json"
+done

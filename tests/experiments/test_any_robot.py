@@ -83,8 +83,12 @@ def test_unscaled_two_joint_oscillator_on_a_3dof_arm_is_a_one_line_error(tmp_pat
     from torch_aif.experiments.learn import run_learn
     argv = [f"out_dir={tmp_path}", *TINY, f"robot.urdf={ARM3}", "oscillator@learn.oscillator=default_arm"]
     assert cli.main("learn", run_learn, argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert "\n" not in err and err.startswith("error: learn.oscillator.options:"), err
+    err = capsys.readouterr().err.strip().splitlines()
+    # the auto-camera line (printed once per process, so only if no earlier test built this arm's
+    # camera) may come first; the error is the last line, and the only one
+    assert [ln for ln in err if ln.startswith("error:")] == err[-1:], err
+    assert err[-1].startswith("error: learn.oscillator.options:"), err
+    assert all(ln.startswith(("error:", "robot.camera: auto camera")) for ln in err), err
 
 
 @pytest.mark.slow

@@ -82,6 +82,7 @@ BAD = [
     ("reach", ["predictor=gp", "agent_backend=inductor"], "agent_backend", "g_v.kind=gp"),
     ("learn", ["learn.oscillator.options.b=1"], "learn.oscillator.options.b", "+"),
     ("learn", ["+learn.oscillator.options.zeta=1"], "learn.oscillator.options.zeta", "unknown option"),
+    ("learn", ["+learn.oscillator.rule.speed=1"], "learn.oscillator.rule.speed", "unknown option"),
 ]
 
 
@@ -93,7 +94,7 @@ FAST_BAD = {"foo=1", "seed=abc", "sim.dt=0", "sim.integrator=euler", "sim=mujoco
             "robot.camera.xyz=[1,0,1] robot.camera.look_at=[1,0,1]", "robot.camera.mode=fisheye",
             "goal.v=[1,2,3] goal.kind=image", "goal.kind=polar", "pretrained=/no/such/run", "settle=5 duration=2",
             "attach_at=50 duration=40", "h=analytic", "online.change_factor=0.5", "dtype=float16",
-            "agent_backend=jit", "learn.oscillator.options.b=1"}
+            "agent_backend=jit", "learn.oscillator.options.b=1", "+learn.oscillator.rule.speed=1"}
 
 
 @pytest.mark.parametrize("name,overrides,key,word",
@@ -307,3 +308,17 @@ def test_cuda_device_on_cpu_torch_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err == ("error: device: 'cuda' asked for, but this torch "
                    f"({__import__('torch').__version__}) sees no CUDA device; use device=cpu"), err
+
+
+def test_oscillator_rule_reaches_the_oscillator_and_a_bad_value_is_one_line():
+    """``oscillator.rule`` are ``scaled_exploration``'s keyword arguments: ``max_speed`` adds the
+    speed governor; a bad value is a one-line error naming ``...rule``."""
+    import torch
+    from torch_aif.experiments.build import build_arm, build_oscillator
+    cfg = compose("learn", ["+learn.oscillator.rule.max_speed=0.5"], ROOT / "configs")
+    arm, _ = build_arm(cfg.robot, torch.float64)
+    osc = build_oscillator(cfg.learn.oscillator, arm, (1,), 1e-3, 0, torch.float64)
+    torch.testing.assert_close(osc.speed_limit, 0.5 * arm.velocity_limit.double())
+    cfg = compose("learn", ["+learn.oscillator.rule.max_speed=-1"], ROOT / "configs")
+    with pytest.raises(ConfigError, match=r"^learn\.oscillator\.rule: max_speed must be None or a positive"):
+        build_oscillator(cfg.learn.oscillator, arm, (1,), 1e-3, 0, torch.float64)

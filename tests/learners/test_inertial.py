@@ -228,3 +228,32 @@ def test_fast_agent_traces_it_and_agrees_with_the_eager_agent():
                "vd": torch.zeros(3, 2, dtype=torch.float64), "visible": torch.ones(3, dtype=torch.bool)}
         torch.testing.assert_close(fast.step(obs), eager.step(obs), rtol=1e-9, atol=1e-9)
     assert len(fast._graphs) == 1, "the inertial h must be traced once, not run eagerly or re-traced"
+
+
+def _min_eig_ratio(p, q):
+    n = p.n
+    M, _ = p.kinematics.dynamics_with(p.theta.to(p.kinematics.dtype), q, torch.zeros_like(q))
+    lam = torch.linalg.eigvalsh(M)
+    return float((lam[..., 0] / lam[..., -1].abs()).min())
+
+
+def test_trust_region_keeps_the_mass_matrix_positive_definite():
+    """Rows that only an indefinite ``M`` can fit (accelerations against the torque, at a few
+    poses): the plain solve gives an indefinite ``M_phi``, the trust region raises the ridge until
+    ``M_phi`` is positive definite at the batch's states."""
+    arm = _arm("skew3")
+    x, y = _random_rows(arm, 12)
+    q = x[:, 3:6]
+    bad = InertialPredictor(arm, prior_rows=0.0).double()
+    bad.A.zero_()
+    Yw = bad._regressor(q, x[:, 6:], -y).reshape(-1, 33)
+    aw = (x[:, :3] * bad.weight).reshape(-1)
+    bad.A.add_(Yw.T @ Yw)
+    bad.b.add_(Yw.T @ aw)
+    bad.rows.fill_(12)
+    assert bad._solve() == 0                    # unguarded: it accepts the first solve
+    assert _min_eig_ratio(bad, q) < 1e-6        # ... and that M is indefinite or singular there
+    raises = bad._solve(q)
+    assert raises > 0
+    assert _min_eig_ratio(bad, q) > 1e-6
+

@@ -184,3 +184,73 @@ def test_bad_arguments():
         scaled_exploration(arm, mod_depth=1.0)
     with pytest.raises(ValueError, match="samples"):
         scaled_exploration(arm, samples=0)
+
+
+def test_speed_governor_acts_only_above_the_limit():
+    """``speed_limit, speed_gain``: the torque is unchanged below the limit (bit for bit) and loses
+    ``speed_gain (|qd| - limit)`` above it, per joint, opposing the motion."""
+    kw = dict(gain=[2.0, 1.0], kp=[1.0, 1.0], kd=[0.1, 0.1], seed=3, dtype=torch.float64)
+    plain = MatsuokaOscillator(2, batch_shape=(3,), **kw)
+    gov = MatsuokaOscillator(2, batch_shape=(3,), speed_limit=[1.0, 2.0], speed_gain=[5.0, 0.5], **kw)
+    q = torch.zeros(3, 2, dtype=torch.float64)
+    qd = torch.tensor([[0.5, -1.9], [1.5, 0.0], [-3.0, 4.0]], dtype=torch.float64)
+    t0, t1 = plain.torque(q, qd), gov.torque(q, qd)
+    excess = torch.tensor([[0.0, 0.0], [0.5, 0.0], [-2.0, 2.0]], dtype=torch.float64)
+    torch.testing.assert_close(t1, t0 - torch.tensor([5.0, 0.5], dtype=torch.float64) * excess, rtol=0, atol=1e-15)
+    assert torch.equal(t1[0], t0[0])
+    assert MatsuokaOscillator(2, speed_limit=[1.0, 1.0], speed_gain=1.0).feedback   # needs the encoders
+    assert not MatsuokaOscillator(2, speed_limit=None, speed_gain=1.0).feedback     # no limit: off
+    with pytest.raises(ValueError, match="speed_gain must be >= 0"):
+        MatsuokaOscillator(2, speed_limit=1.0, speed_gain=-1.0)
+    with pytest.raises(ValueError, match="speed_limit"):
+        MatsuokaOscillator(2, speed_limit=[1.0, -1.0], speed_gain=1.0)
+
+
+@pytest.mark.parametrize("name", ["default", "arm3dof", "ur5", "panda"])
+def test_max_speed_governor_options(name):
+    """``scaled_exploration(arm, max_speed=f)`` adds the governor at ``f`` times the URDF velocity
+    limits; without it the options are exactly the default rule's. The explicit damper is far
+    from its stability bound at poses the rule did not sample: ``dt lambda_max(M^-1 K) < 1.5``
+    (the rule aims at 1 on its own samples; the bound of the explicit step is 2; before the
+    coupled bound the Panda's per-joint rule gave 3.25 and the governor chattered)."""
+    arm = _load(name)
+    base = scaled_exploration(arm)
+    assert "speed_limit" not in base and "speed_gain" not in base
+    opts = scaled_exploration(arm, max_speed=0.8)
+    assert {k: v for k, v in opts.items() if not k.startswith("speed_")} == base
+    vlim = arm.velocity_limit.double()
+    torch.testing.assert_close(torch.tensor(opts["speed_limit"], dtype=torch.float64), 0.8 * vlim)
+    g = torch.tensor(opts["speed_gain"], dtype=torch.float64)
+    assert bool((g > 0).all()) and bool(torch.isfinite(g).all())
+    lo, hi = exploration_ranges(arm)
+    gen = torch.Generator().manual_seed(123)
+    q = (lo + (hi - lo) * torch.rand(512, arm.n_dof, generator=gen, dtype=torch.float64)).to(arm.q_lower.dtype)
+    with torch.no_grad():
+        M = arm.mass_matrix(q).double()
+    lam = torch.linalg.eigvals(torch.linalg.solve(M, torch.diag(g).expand_as(M))).real
+    assert 1e-3 * float(lam.max()) < 1.5
+    with pytest.raises(ValueError, match="max_speed"):
+        scaled_exploration(arm, max_speed=0.0)
+
+
+@pytest.mark.slow
+def test_max_speed_governor_bounds_the_speed():
+    """Driven by the scaled oscillator, the UR5 exceeds its URDF velocity limits many times over
+    (60 s of ``train/explore.py``: peak 15.5x, results/any_robot/ur5/explore_speed.json); with the
+    governor at the limits (``max_speed=1``) the peak stays within 2.5x (2.36x in these 2 s).
+    Here 2 s of 2 arms."""
+    arm = _load("ur5")
+    vlim = arm.velocity_limit.double()
+    peaks = {}
+    for ms in (None, 1.0):
+        sim = Simulator(arm, None, batch_shape=(2,), dt=1e-3, seed=0, true_acceleration=False)
+        osc = MatsuokaOscillator(arm.n_dof, batch_shape=(2,), dt=1e-3, seed=0, dtype=arm.q_lower.dtype,
+                                 **scaled_exploration(arm, max_speed=ms))
+        obs, peak = sim.reset(), 0.0
+        with torch.no_grad():
+            for _ in range(2000):
+                obs = sim.step(osc.step(obs.q, obs.qd))
+                peak = max(peak, float((obs.qd_true.abs() / vlim).max()))
+        peaks[ms] = peak
+    assert peaks[None] > 3.0
+    assert peaks[1.0] < 2.5

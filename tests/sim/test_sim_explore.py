@@ -38,6 +38,11 @@ def test_explore_end_to_end(tmp_path, capsys):
     expected = len({tuple(c) for c in cells}) / bins ** 2
     assert 0.0 < expected < 1.0
     assert metrics["grid_fraction"] == pytest.approx(expected)
+    # the speeds against the URDF velocity limits, recomputed from the saved trajectory
+    with np.load(run / "trajectory.npz") as z:
+        ratio = np.abs(z["qd"]) / arm.velocity_limit.double().numpy()
+    assert metrics["peak_speed_ratio"] == pytest.approx(ratio.max(0).tolist())
+    assert metrics["over_velocity_limit_fraction"] == pytest.approx(float((ratio > 1).any(-1).mean()))
     assert "duration: 1.0" in (run / "config.yaml").read_text()
     out = capsys.readouterr().out
     assert out.strip().splitlines()[-1].startswith(f"run dir: {run}")    # printed last, as by every script

@@ -155,14 +155,14 @@ def build_sim(sim_cfg, arm, camera, batch_shape, seed: int, prefix: str = "sim."
 
 
 def oscillator_options(osc_cfg, arm) -> dict:
-    """The oscillator's options: ``torch_aif.sim.scaled_exploration(arm)`` (the rule that sizes
-    it from the body) when ``osc_cfg.scaled``, overlaid by ``osc_cfg.options`` (a given option
-    wins; per-joint lists must then have ``n`` values)."""
+    """The oscillator's options: ``torch_aif.sim.scaled_exploration(arm, **osc_cfg.rule)`` (the
+    rule that sizes it from the body) when ``osc_cfg.scaled``, overlaid by ``osc_cfg.options`` (a
+    given option wins; per-joint lists must then have ``n`` values)."""
     opts = {}
     if getattr(osc_cfg, "scaled", False):
         from torch_aif.sim import scaled_exploration
         opts = {k: (list(v) if isinstance(v, (list, tuple)) else v)
-                for k, v in scaled_exploration(arm).items()}
+                for k, v in scaled_exploration(arm, **dict(getattr(osc_cfg, "rule", {}) or {})).items()}
     opts.update(dict(osc_cfg.options))
     return opts
 
@@ -174,6 +174,9 @@ def build_oscillator(osc_cfg, arm, batch_shape, dt: float, seed: int, dtype, dev
     from torch_aif.sim import MatsuokaOscillator
     try:
         opts = oscillator_options(osc_cfg, arm)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{prefix}rule: {_msg(e)}") from None
+    try:
         osc = MatsuokaOscillator(arm.n_dof, batch_shape=tuple(batch_shape), dt=float(dt),
                                  seed=int(seed) + int(osc_cfg.seed_offset), dtype=dtype, device=device,
                                  **opts)

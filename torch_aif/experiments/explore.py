@@ -7,7 +7,8 @@ simulated time and writes, into ``<out_dir>/explore/<name>/`` (``name`` empty = 
 
     config.yaml             the resolved config
     fig3_exploration.png    end-effector path in 3-D and in the image
-    metrics.json            joint-space coverage, time near the joint limits, wall time, steps/s
+    metrics.json            joint-space coverage, time near the joint limits, speeds against the URDF
+                            velocity limits, wall time, steps/s
     trajectory.npz          t, q, qd, tau (T, n), p_ee (T, 3), v (T, 2), visible (T,)
     tb/                     tensorboard: scalars q/<joint>, qd/<joint>, tau/<joint>, coverage, the figure
 
@@ -25,6 +26,15 @@ import torch
 
 from .config import ConfigError
 from .schemas_explore import ExploreConfig
+
+
+def speed_stats(qd: torch.Tensor, velocity_limit: torch.Tensor) -> dict:
+    """How the exploration keeps to the URDF velocity limits: ``qd (T, n)``, ``velocity_limit (n,)``
+    (``inf`` where the URDF gives none). ``peak_speed_ratio`` (per joint): ``max_t |qd_j| / v_j``;
+    ``over_velocity_limit_fraction``: fraction of the samples with some joint above its limit."""
+    ratio = qd.abs() / velocity_limit.to(qd)
+    return {"peak_speed_ratio": ratio.max(0).values.tolist(),
+            "over_velocity_limit_fraction": float((ratio > 1.0).any(-1).double().mean())}
 
 
 def run_explore(cfg: ExploreConfig) -> dict:
@@ -93,6 +103,7 @@ def run_explore(cfg: ExploreConfig) -> dict:
         "tau_rms": (TAU[1:] ** 2).mean(0).sqrt().tolist(), "tau_max": TAU.abs().max(0).values.tolist(),
         "q_min": Q.min(0).values.tolist(), "q_max": Q.max(0).values.tolist(),
         **cov,
+        **speed_stats(QD, arm.velocity_limit),
     }
 
     # ---- outputs: figure, tensorboard, metrics, trajectory
@@ -105,6 +116,7 @@ def run_explore(cfg: ExploreConfig) -> dict:
                 run_.writer.add_scalar(f"qd/{name}", float(QD[k, j]), k)
                 run_.writer.add_scalar(f"tau/{name}", float(TAU[k, j]), k)
         run_.scalars(steps, {"coverage/grid_fraction": cov["grid_fraction"],
+                             "coverage/over_velocity_limit_fraction": metrics["over_velocity_limit_fraction"],
                              "coverage/pair_grid_fraction": cov["window_pair_grid_fraction"],
                              "coverage/near_limit_fraction": cov["near_limit_fraction"],
                              "coverage/visible_fraction": metrics["visible_fraction"]})

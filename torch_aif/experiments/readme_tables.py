@@ -262,6 +262,41 @@ def _any_robot_columns(res: Results, structured: bool) -> str:
     return _paper_columns(res, cols)
 
 
+def block_any_robot_speed(res: Results) -> str:
+    """The exploration against the URDF velocity limits, governor off / on (60 s, one arm):
+    ``results/any_robot/<robot>/explore_speed.json`` and ``explore_speed_gov.json``."""
+    rows = []
+    for rel in res.glob("any_robot/*/explore_speed.json"):
+        robot = rel.split("/")[1]
+        for label, f in (("off", rel), ("on", rel.replace("explore_speed.json", "explore_speed_gov.json"))):
+            m = res.json(f)
+            rows.append([ROBOT_LABELS.get(robot, robot), label, f"{max(m['peak_speed_ratio']):.1f}x",
+                         pct(m["over_velocity_limit_fraction"]), pct(m["window_pair_grid_fraction"]),
+                         pct(m["near_limit_fraction"])])
+    if not rows:
+        raise MissingResult("missing results file: results/any_robot/<robot>/explore_speed.json")
+    return markdown(["robot", "speed governor", "peak speed / URDF limit (worst joint)",
+                     "time with a joint above its velocity limit", "joint-pair grids visited",
+                     "time within 0.05 of a joint limit"], rows)
+
+
+def block_any_robot_governor(res: Results) -> str:
+    """The exploration's speed governor (``oscillator.rule.max_speed=1``), off vs on, per robot
+    and learner: ``results/any_robot/<robot>/paper_<kind>_gov.json`` beside the same protocol
+    without it (``paper_<kind>.json`` there; the default arm's gp and mlp: ``results/paper_head/``)."""
+    cols = []
+    for rel in res.glob("any_robot/*/paper_*_gov.json"):
+        robot, kind = rel.split("/")[1], rel.split("/")[-1][len("paper_"):-len("_gov.json")]
+        base = f"any_robot/{robot}/paper_{kind}"
+        if robot == "default" and kind in ("gp", "mlp"):
+            base = f"paper_head/paper_{kind}"
+        label = f"{ROBOT_LABELS.get(robot, robot)}, {STRUCTURED_KINDS.get(kind, kind)}"
+        cols += [(f"{label}, governor off", base), (f"{label}, governor on", rel[:-len(".json")])]
+    if not cols:
+        raise MissingResult("missing results file: results/any_robot/<robot>/paper_<kind>_gov.json")
+    return _paper_columns(res, cols)
+
+
 #: columns of the any-robot tables (``train/robots.py``'s rows): header and formatter
 ANY_ROBOT_COLUMNS: dict[str, tuple[str, Callable]] = {
     "explore_pair_grid": ("joint-pair grids visited (60 s)", pct),
@@ -367,6 +402,9 @@ ROBUST_ROWS = [
     ("default arm, + 0.1 % glitches (now)", "default/robust_default_glitch"),
     ("3-DOF skew arm, noisy sensors, no glitches", "arm3dof/robust_arm3dof_noisy"),
     ("3-DOF skew arm, + 0.1 % glitches", "arm3dof/robust_arm3dof_glitch"),
+    ("3-DOF skew arm, `g_v=projective h=inertial`, noisy sensors, no glitches",
+     "arm3dof/robust_arm3dof_structured_noisy"),
+    ("3-DOF skew arm, `g_v=projective h=inertial`, + 0.1 % glitches", "arm3dof/robust_arm3dof_structured_glitch"),
 ]
 
 
@@ -483,6 +521,19 @@ def block_mlp_structure(res: Results) -> str:
                      "update throughput [samples/s], wall / CPU", "Adam steps"], rows)
 
 
+def block_inertial_stream(res: Results) -> str:
+    """``h=inertial`` vs the MLP's defaults on exploration streams
+    (``python bench/bench_inertial_stream.py [--robot ur5|panda]``, printed output kept as
+    ``results/bench/inertial_stream_<arm>.txt``): cells as printed."""
+    rows = []
+    for arm, label in (("arm3dof_skew", "3-DOF skew arm"), ("ur5", "UR5"), ("panda", "Panda, fingers locked")):
+        for r in res.md_table(f"bench/inertial_stream_{arm}.txt", "learner"):
+            rows.append([label, r["learner"], r["chunk"], r["h nMSE @ 1000"], r["h nMSE @ 5000"], r["h nMSE @ 20000"],
+                         r["update [samples/s], wall / CPU"], r["forward+J, batch 1 [ms]"]])
+    return markdown(["arm", "learner (defaults)", "samples per update", "h nMSE @ 1k", "@ 5k", "@ 20k",
+                     "update throughput [samples/s], wall / CPU", "forward + Jacobian, batch 1 [ms]"], rows)
+
+
 def block_pinocchio(res: Results) -> str:
     """Dynamics vs Pinocchio (``python bench/bench_pinocchio.py``): ``results/pinocchio/errors.json``."""
     d = res.json("pinocchio/errors.json")
@@ -500,6 +551,8 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
+    "any_robot_governor": block_any_robot_governor,
+    "any_robot_speed": block_any_robot_speed,
     "noisy_online": block_noisy_online,
     "noisy": block_noisy,
     "robust": block_robust,
@@ -508,6 +561,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "faults": block_faults,
     "learning": block_learning,
     "mlp_structure": block_mlp_structure,
+    "inertial_stream": block_inertial_stream,
     "mujoco": block_mujoco,
     "pinocchio": block_pinocchio,
 }

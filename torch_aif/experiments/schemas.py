@@ -332,21 +332,24 @@ class SimConfig:
 class OscillatorConfig:
     """Keyword arguments of ``torch_aif.sim.MatsuokaOscillator`` (beside n_joints, batch_shape, dt, seed).
 
-    ``scaled`` (default): start from ``torch_aif.sim.scaled_exploration(arm)``, the options sized
-    from the body (joint ranges, effort limits, mass matrix and gravity torques), and overlay
-    ``options``; ``scaled: false``: ``options`` alone (empty = the oscillator's own defaults).
+    ``scaled`` (default): start from ``torch_aif.sim.scaled_exploration(arm, **rule)``, the options
+    sized from the body (joint ranges, effort limits, mass matrix and gravity torques; ``rule``:
+    that function's keyword arguments, e.g. ``max_speed``), and overlay ``options``;
+    ``scaled: false``: ``options`` alone (empty = the oscillator's own defaults; ``rule`` unused).
     """
     scaled: bool = True
     options: Dict[str, Any] = field(default_factory=dict)
+    rule: Dict[str, Any] = field(default_factory=dict)
     seed_offset: int = 0                     # oscillator seed = run seed + seed_offset
 
     def check(self, prefix: str) -> None:
         try:
-            from torch_aif.sim import MatsuokaOscillator
+            from torch_aif.sim import MatsuokaOscillator, scaled_exploration
         except ImportError:  # sim not built yet: nothing to check against
             return
         check_kwargs(prefix + "options.", MatsuokaOscillator.__init__, self.options,
                      skip=("n_joints", "batch_shape", "dt", "seed"))
+        check_kwargs(prefix + "rule.", scaled_exploration, self.rule, skip=("arm", "seed"))
 
 
 # ---------------------------------------------------------------------------- learners

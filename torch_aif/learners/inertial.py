@@ -34,8 +34,17 @@ be positive definite before the data excite every direction).
 
 ``forget_samples`` (a change of the body, detected by the change detector) makes the current
 estimate the prior mean and scales ``A`` and ``b`` by ``forget_factor`` (default 0): the new
-body is learned from the next few hundred samples, and what they do not excite stays at the old
-estimate.
+body is learned from the next few hundred samples. The old estimate is then held by a prior of
+fixed strength, ``prior_rows`` old samples' worth of information per parameter
+(``R += prior_rows diag(A_old) / rows_old``), so that the directions the new samples barely
+excite (an arm holding its goals excites gravity, hardly inertia) stay where they were instead
+of being fitted to the new samples' errors.
+
+Trust region: a solve is accepted only if ``M_phi(q)`` is positive definite and not near
+singular (``lambda_min > 1e-6 lambda_max``) at the update's states; otherwise the ridge is
+raised 10x at a time (the estimate moves toward the prior, which is positive definite) up to 8
+times, and the last estimate is kept if none passes. ``update`` reports the raises as
+``trust_raises`` (-1: kept).
 
 What it assumes: a rigid serial chain with viscous joint friction and the URDF's kinematics
 (joint axes and frames), which the project's own world and MuJoCo's simulate. Coulomb friction,
@@ -62,27 +71,30 @@ class InertialPredictor(KinematicPredictor):
         prior_mass, prior_radius: the prior body (kg, m; > 0).
         forgetting: per-sample forgetting factor ``lambda`` in (0, 1].
         forget_factor: the weight left to the old data by :meth:`forget_samples`, in [0, 1).
+        prior_rows: strength of the prior at the old estimate after :meth:`forget_samples`, in
+            old samples (>= 0; 0: only the relative ``ridge``).
         armature: added to the diagonal of ``M_phi`` before the solve (>= 0, kg m^2).
         chunk: rows per regressor evaluation in :meth:`update` (memory bound).
     """
 
     kind = "inertial"
-    FLOAT64_BUFFERS = ("weight", "phi0", "phi", "A", "b", "rows")   # the estimate stays float64
+    FLOAT64_BUFFERS = ("weight", "phi0", "phi", "A", "b", "rows", "prior_precision")   # the estimate stays float64
 
     def __init__(self, arm, *, ridge: float = 1e-6, prior_mass: float = 1.0, prior_radius: float = 0.05,
-                 forgetting: float = 1.0, forget_factor: float = 0.0, armature: float = 0.0,
-                 chunk: int = 256):
+                 forgetting: float = 1.0, forget_factor: float = 0.0, prior_rows: float = 100.0,
+                 armature: float = 0.0, chunk: int = 256):
         n = self.joints_of(arm, "inertial_regressor")
         super().__init__(arm, 3 * n, n)
         checks = {"ridge": ridge > 0, "prior_mass": prior_mass > 0, "prior_radius": prior_radius > 0,
                   "forgetting": 0 < forgetting <= 1, "forget_factor": 0 <= forget_factor < 1,
+                  "prior_rows": prior_rows >= 0,
                   "armature": armature >= 0, "chunk": int(chunk) >= 1}
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"InertialPredictor: invalid {', '.join(bad)} (ridge, prior_mass, prior_radius > 0; "
-                             "0 < forgetting <= 1; 0 <= forget_factor < 1; armature >= 0; chunk >= 1)")
+                             "0 < forgetting <= 1; 0 <= forget_factor < 1; prior_rows >= 0; armature >= 0; chunk >= 1)")
         self.ridge, self.forgetting, self.forget_factor = float(ridge), float(forgetting), float(forget_factor)
-        self.armature, self.chunk = float(armature), int(chunk)
+        self.armature, self.chunk, self.prior_rows = float(armature), int(chunk), float(prior_rows)
         eff = _f64(arm.effort_limit.detach()).cpu()
         P = 11 * n
         prior = torch.zeros(n, 10, dtype=torch.float64)
@@ -96,6 +108,8 @@ class InertialPredictor(KinematicPredictor):
         self.register_buffer("A", torch.zeros(P, P, dtype=torch.float64))
         self.register_buffer("b", torch.zeros(P, dtype=torch.float64))
         self.register_buffer("rows", torch.zeros((), dtype=torch.float64))   # effective (forgotten) rows
+        # precision of the prior at the old estimate after a change (forget_samples), per parameter
+        self.register_buffer("prior_precision", torch.zeros(P, dtype=torch.float64))
 
     # ------------------------------------------------------------------ parameters
     @property
@@ -145,16 +159,41 @@ class InertialPredictor(KinematicPredictor):
             self.A.add_(Yw.T @ Yw)
             self.b.add_(Yw.T @ aw)
         self.rows.add_(N)
-        self._solve()
-        return dict(torque_rmse_prior=(sse / (N * n)) ** 0.5, rows=float(self.rows))
+        raises = self._solve(x[:, n:2 * n])
+        return dict(torque_rmse_prior=(sse / (N * n)) ** 0.5, rows=float(self.rows),
+                    trust_raises=float(raises))
+
+    TRUST_STEPS = 8        # ridge raises of the trust region (10x each)
+    TRUST_ROWS = 64        # states of an update at which M_phi is checked
 
     @torch.no_grad()
-    def _solve(self) -> None:
+    def _solve(self, q: torch.Tensor | None = None) -> int:
+        """Solve the normal equations; with ``q (N, n)``, a trust region: the ridge is raised
+        10x at a time (at most ``TRUST_STEPS`` times; the estimate moves toward the prior) until
+        ``M_phi(q)`` is positive definite at every row, with ``lambda_min > 1e-6 lambda_max`` (a
+        model that predicts ``qdd`` by inverting a singular or indefinite ``M`` is useless to the
+        agent). Returns the number of raises (0: the plain solve), -1 if none was accepted (the
+        estimate is kept)."""
         d = torch.diagonal(self.A)
         rho = self.ridge * (d + 1e-6 * d.mean()) + 1e-300   # per parameter: scale-free in its units
-        phi = torch.linalg.solve(self.A + torch.diag(rho), self.b + rho * self.phi0)
-        if bool(torch.isfinite(phi).all()):
-            self.phi.copy_(phi)
+        for k in range(self.TRUST_STEPS + 1):
+            r = rho * (10.0 ** k) + self.prior_precision
+            phi = torch.linalg.solve(self.A + torch.diag(r), self.b + r * self.phi0)
+            if bool(torch.isfinite(phi).all()) and (q is None or self._plausible(phi, q)):
+                self.phi.copy_(phi)
+                return k
+        return -1
+
+    def _plausible(self, phi: torch.Tensor, q: torch.Tensor) -> bool:
+        """``M_phi(q)`` (at up to ``TRUST_ROWS`` of the rows) is positive definite and not near
+        singular: ``lambda_min > 1e-6 lambda_max``."""
+        n = self.n
+        q = q[:: max(1, q.shape[0] // self.TRUST_ROWS)][: self.TRUST_ROWS].to(torch.float64)
+        kin = self.kinematics
+        theta = phi[:10 * n].reshape(n, 10).to(kin.dtype)
+        M, _ = kin.dynamics_with(theta, q.to(kin.dtype), torch.zeros_like(q, dtype=kin.dtype))
+        lam = torch.linalg.eigvalsh(M.double() + self.armature * torch.eye(n, dtype=torch.float64))
+        return bool((lam[..., 0] > 1e-6 * lam[..., -1].abs()).all())
 
     def forget_samples(self) -> int:
         """The body changed: the current estimate becomes the prior mean ``phi_0`` and the data so
@@ -165,10 +204,19 @@ class InertialPredictor(KinematicPredictor):
         (effective) rows forgotten."""
         rows = int(round(float(self.rows)))
         self.phi0.copy_(self.phi)
+        if rows > 0 and self.prior_rows > 0:      # the old estimate, worth prior_rows samples of the old data
+            per_row = torch.diagonal(self.A) / float(self.rows)
+            torch.maximum(self.prior_precision, self.prior_rows * per_row, out=self.prior_precision)
         self.A.mul_(self.forget_factor)
         self.b.mul_(self.forget_factor)
         self.rows.mul_(self.forget_factor)
         return rows
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = prefix + "prior_precision"            # checkpoints from before the change prior
+        if key not in state_dict and prefix + "A" in state_dict:
+            state_dict[key] = torch.zeros_like(self.prior_precision)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def extra_repr(self) -> str:
         return (f"{super().extra_repr()}, parameters={11 * self.n}, ridge={self.ridge}, "

@@ -80,6 +80,10 @@ _GOLDEN = (1.0 + math.sqrt(5.0)) / 2.0
 PERIOD_PER_TAU_R = 7.56
 #: Peak of ``y1 - y2`` for ``u = 1`` (same parameters; measured).
 OUTPUT_PEAK = 0.46
+#: The speed governor's gains (``max_speed``): ``GOVERNOR_DT lambda_max(M^-1 K)`` is kept at or
+#: below ``GOVERNOR_STABILITY`` (1: deadbeat; the explicit step's bound is 2; the step is 1 ms).
+GOVERNOR_DT = 1e-3
+GOVERNOR_STABILITY = 1.0
 
 
 def exploration_ranges(arm, max_span: float = 2.0 * math.pi) -> tuple[torch.Tensor, torch.Tensor]:
@@ -100,14 +104,22 @@ def scaled_exploration(arm, seed: int = 0, *, swing: float = 0.57, offset: float
                        mod_depth: float = 0.5, zeta: float = 0.3, rho: float = 1.4, sag: float = 0.25,
                        gravity_bias: float = 1.0, coupling_gain: float = 1.0, effort_fraction: float = 1.5,
                        stops_ref: int = 3, stops_exponent: float = 0.235, tempo: float | None = None,
-                       samples: int = 256, max_span: float = 2.0 * math.pi) -> dict:
+                       max_speed: float | None = None, samples: int = 256,
+                       max_span: float = 2.0 * math.pi) -> dict:
     """:class:`MatsuokaOscillator` options (per-joint lists of length ``arm.n_dof``) for ``arm``.
 
     The rule and the meaning of every argument are in the module docstring; ``tempo`` (default
-    None = 1) multiplies every frequency after the rule. ``seed`` seeds the
+    None = 1) multiplies every frequency after the rule. ``max_speed`` (default None = off) adds
+    the oscillator's speed governor at ``speed_limit_j = max_speed v_j`` (``v_j`` the URDF velocity
+    limit; joints without one get none) with ``speed_gain_j = effort_j / (0.25 speed_limit_j)``
+    (full effort at 25 % over the limit), all scaled down together until
+    ``dt max_S lambda_max(M^-1 K) <= GOVERNOR_STABILITY`` (1; ``dt`` = 1 ms, ``K = diag(gain)``):
+    at the stiffest sampled pose the explicit damper removes the excess speed in one step
+    (deadbeat), half its stability bound (2). ``seed`` seeds the
     ``samples`` configurations over which ``M(q)`` and ``G(q)`` are averaged (not the
     oscillator: pass the oscillator its own ``seed``). Returns a dict with keys ``tau_r, tau_a,
-    gain, bias, kp, kd, center, mod_depth, mod_period, bias_mod, bias_mod_period``; use it as
+    gain, bias, kp, kd, center, mod_depth, mod_period, bias_mod, bias_mod_period`` (and
+    ``speed_limit, speed_gain`` with ``max_speed``); use it as
     ``MatsuokaOscillator(n, ..., **scaled_exploration(arm))`` (the spring is on, so call
     ``step(q, qd)``). Needs the arm's ``n_dof, q_lower, q_upper, effort_limit, damping,
     mass_matrix, gravity_torques``.
@@ -125,9 +137,10 @@ def scaled_exploration(arm, seed: int = 0, *, swing: float = 0.57, offset: float
                     ("stops_exponent", stops_exponent)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
             raise ValueError(f"{name} must be a finite float >= 0, got {v!r}")
-    if tempo is not None and (isinstance(tempo, bool) or not isinstance(tempo, (int, float))
-                              or not math.isfinite(tempo) or tempo <= 0):
-        raise ValueError(f"tempo must be None or a positive finite float, got {tempo!r}")
+    for name, v in (("tempo", tempo), ("max_speed", max_speed)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                              or not math.isfinite(v) or v <= 0):
+            raise ValueError(f"{name} must be None or a positive finite float, got {v!r}")
     n = int(arm.n_dof)
     lo, hi = exploration_ranges(arm, max_span)
     center, r = (lo + hi) / 2, (hi - lo) / 2
@@ -179,6 +192,20 @@ def scaled_exploration(arm, seed: int = 0, *, swing: float = 0.57, offset: float
     mod_period = 13.0 * (17.0 / 13.0) ** frac
     bias_mod_period = 23.0 * (29.0 / 23.0) ** frac
     lst = lambda t: [float(x) for x in t]  # noqa: E731
-    return dict(tau_r=lst(tau_r), tau_a=lst(2.0 * tau_r), gain=lst(gain), bias=lst(bias), kp=lst(kp),
+    governor = {}
+    if max_speed is not None:
+        vlim = arm.velocity_limit.detach().double().cpu() * float(max_speed)
+        lim = torch.isfinite(vlim) & (vlim > 0)
+        vlim = torch.where(lim, vlim, torch.full_like(vlim, 1e6))      # no URDF limit: no governor (gain 0)
+        sg = torch.where(lim, effort / (0.25 * vlim), torch.zeros_like(vlim))
+        # the damper is explicit (the oscillator reads qd once per step): stable while
+        # dt lambda_max(M^-1 K) < 2 at every pose; the coupled light links of a 7-joint arm make
+        # that product far larger than a joint's own 1 / M_jj says, so bound it over the samples
+        lam = torch.linalg.eigvals(torch.linalg.solve(M, torch.diag_embed(sg.expand(M.shape[:-1])))).real
+        stiff = float(GOVERNOR_DT * lam.max())
+        if stiff > GOVERNOR_STABILITY:
+            sg = sg * (GOVERNOR_STABILITY / stiff)
+        governor = dict(speed_limit=lst(vlim), speed_gain=lst(sg))
+    return dict(**governor, tau_r=lst(tau_r), tau_a=lst(2.0 * tau_r), gain=lst(gain), bias=lst(bias), kp=lst(kp),
                 kd=lst(kd), center=lst(center), mod_depth=float(mod_depth), mod_period=lst(mod_period),
                 bias_mod=lst(bias_mod), bias_mod_period=lst(bias_mod_period))

@@ -60,6 +60,9 @@ class MatsuokaOscillator:
         bias_mod_period: its period [s].
         kp, kd, center: joint feedback ``kp (center - q) - kd qd`` [N m / rad, N m s / rad, rad];
             0 = open loop (then ``step()`` takes no arguments).
+        speed_limit, speed_gain: a speed governor, ``- speed_gain (qd - clamp(qd, +-speed_limit))``
+            [rad/s, N m s / rad]: a damper that acts only above the limit (a drive's speed
+            limiter; ``speed_limit = None`` or ``speed_gain = 0``, the defaults: off). Joint feedback.
         seed: seeds the random initial state and the modulation phases.
         dtype, device: of the state and the returned torque.
     """
@@ -83,6 +86,8 @@ class MatsuokaOscillator:
         kp=0.0,
         kd=0.0,
         center=0.0,
+        speed_limit=None,
+        speed_gain=0.0,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
         device="cpu",
@@ -118,7 +123,12 @@ class MatsuokaOscillator:
         self.center = self._param(center, "center")
         if bool((self.kp < 0).any()) or bool((self.kd < 0).any()):
             raise ValueError(f"kp and kd must be >= 0, got kp={self.kp.tolist()}, kd={self.kd.tolist()}")
-        self.feedback = bool((self.kp != 0).any() or (self.kd != 0).any())
+        self.speed_gain = self._param(speed_gain, "speed_gain")
+        if bool((self.speed_gain < 0).any()):
+            raise ValueError(f"speed_gain must be >= 0, got {self.speed_gain.tolist()}")
+        self.speed_limit = None if speed_limit is None else self._param(speed_limit, "speed_limit", positive=True)
+        self._governor = self.speed_limit is not None and bool((self.speed_gain > 0).any())
+        self.feedback = bool((self.kp != 0).any() or (self.kd != 0).any()) or self._governor
         ok = torch.broadcast_to((1.0 + self.tau_r / self.tau_a < self.w) & (self.w < 1.0 + self.b), self.batch_shape + (self.n,))
         if not bool(ok.all()):
             bad = int((~ok).nonzero()[0, -1])
@@ -188,6 +198,9 @@ class MatsuokaOscillator:
                     raise ValueError(f"{name} must be a tensor broadcasting to (*batch_shape, n) = {full}, "
                                      f"got {tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__}")
             out = out + self.kp * (self.center - q.to(out)) - self.kd * qd.to(out)
+            if self._governor:
+                qd_ = qd.to(out)
+                out = out - self.speed_gain * (qd_ - torch.maximum(torch.minimum(qd_, self.speed_limit), -self.speed_limit))
         return out
 
     def step(self, q: Optional[Tensor] = None, qd: Optional[Tensor] = None) -> Tensor:
