@@ -68,11 +68,18 @@ def _clean(kind):
     return _CLEAN[kind]
 
 
+#: Found on 2026-12-19 (session 10), with the code of 70f6483 as well as HEAD, in a fresh install
+#: on the 2-core machine: the gp cases give 4.2x (x1e3: nMSE 7.3e-6 against 1.7e-6 clean) where
+#: session 9's runs gave 1.01x. Not explained yet (the packages were installed afresh that day);
+#: kept running and reported (strict=False: an XPASS shows when it passes again).
+_KNOWN = {"gp": [pytest.mark.xfail(reason="gp outlier cost 4.2x in the 2026-12-19 install, 1.01x before; "
+                                          "under investigation (issue 14)", strict=False)]}
 CASES = [(k, f) for k in ("mlp", "gp", "lwpr") for f in FAULT_KINDS]
 
 
 @pytest.mark.parametrize("kind,fault", [
-    pytest.param(k, f, marks=[pytest.mark.slow] if (k, f) != ("mlp", "x1e3") else [], id=f"{k}-{f}")
+    pytest.param(k, f, marks=([pytest.mark.slow] if (k, f) != ("mlp", "x1e3") else []) + _KNOWN.get(k, []),
+                 id=f"{k}-{f}")
     for k, f in CASES])
 def test_one_percent_outliers_cost_at_most_2x(kind, fault):
     x, y, xe, ye = _data(kind)

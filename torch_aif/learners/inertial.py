@@ -34,11 +34,14 @@ be positive definite before the data excite every direction).
 
 ``forget_samples`` (a change of the body, detected by the change detector) makes the current
 estimate the prior mean and scales ``A`` and ``b`` by ``forget_factor`` (default 0): the new
-body is learned from the next few hundred samples. The old estimate is then held by a prior of
-fixed strength, ``prior_rows`` old samples' worth of information per parameter
-(``R += prior_rows diag(A_old) / rows_old``), so that the directions the new samples barely
-excite (an arm holding its goals excites gravity, hardly inertia) stay where they were instead
-of being fitted to the new samples' errors.
+body is learned from the next few hundred samples. With ``prior_rows > 0`` (default 0) the old
+estimate is then held by a prior of fixed strength, ``prior_rows`` old samples' worth of
+information per parameter (``R += prior_rows diag(A_old) / rows_old``), so that the directions
+the new samples barely excite (an arm holding its goals excites gravity, hardly inertia) stay
+where they were. Measured both ways: on the 3-DOF arm's ``adapt`` (quasi-static samples after
+the change) ``prior_rows=100`` lowers the peak ``h`` error from 2.5e5 to 66 (both runs still
+fail their goals), while with 320 rich samples of a 1.5 kg payload it holds the model near the
+old body (held-out nMSE 2.5 against 1e-7 without it), hence off by default.
 
 Trust region: a solve is accepted only if ``M_phi(q)`` is positive definite and not near
 singular (``lambda_min > 1e-6 lambda_max``) at the update's states; otherwise the ridge is
@@ -72,7 +75,7 @@ class InertialPredictor(KinematicPredictor):
         forgetting: per-sample forgetting factor ``lambda`` in (0, 1].
         forget_factor: the weight left to the old data by :meth:`forget_samples`, in [0, 1).
         prior_rows: strength of the prior at the old estimate after :meth:`forget_samples`, in
-            old samples (>= 0; 0: only the relative ``ridge``).
+            old samples (>= 0; 0, the default: only the relative ``ridge``).
         armature: added to the diagonal of ``M_phi`` before the solve (>= 0, kg m^2).
         chunk: rows per regressor evaluation in :meth:`update` (memory bound).
     """
@@ -81,7 +84,7 @@ class InertialPredictor(KinematicPredictor):
     FLOAT64_BUFFERS = ("weight", "phi0", "phi", "A", "b", "rows", "prior_precision")   # the estimate stays float64
 
     def __init__(self, arm, *, ridge: float = 1e-6, prior_mass: float = 1.0, prior_radius: float = 0.05,
-                 forgetting: float = 1.0, forget_factor: float = 0.0, prior_rows: float = 100.0,
+                 forgetting: float = 1.0, forget_factor: float = 0.0, prior_rows: float = 0.0,
                  armature: float = 0.0, chunk: int = 256):
         n = self.joints_of(arm, "inertial_regressor")
         super().__init__(arm, 3 * n, n)
