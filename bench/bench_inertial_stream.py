@@ -32,7 +32,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-from bench_mlp_stream import cached_stream, feed  # noqa: E402
+from bench_mlp_stream import cached_stream, feed, stream_arguments  # noqa: E402
 
 from torch_aif.learners import InertialPredictor, MLPPredictor  # noqa: E402
 
@@ -47,16 +47,10 @@ def forward_jacobian_ms(p, x1, reps: int = 20) -> float:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--urdf", default="tests/assets/arm3dof_skew.urdf")
-    ap.add_argument("--robot", default="", help="a configs/robot choice (e.g. ur5, panda) instead of --urdf")
+    stream_arguments(ap)
     ap.add_argument("--samples", default="1000,5000,20000", help="checkpoints (streamed samples)")
     ap.add_argument("--chunk", default="10,160", help="samples per update call (comma list: one row each)")
     ap.add_argument("--learners", default="inertial,mlp")
-    ap.add_argument("--arms", type=int, default=8)
-    ap.add_argument("--heldout", type=float, default=10.0)
-    ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--cache", default="runs/bench_cache/mlp_stream_{name}_{arms}arms.pt")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     checkpoints = sorted(int(s) for s in args.samples.split(","))

@@ -89,6 +89,18 @@ def make_stream(urdf: str, n_samples: int, arms: int, heldout: float, seed: int 
             dict(n_dof=arm.n_dof, sim_time=k * dt))
 
 
+def stream_arguments(ap) -> None:
+    """The command-line options :func:`cached_stream` reads (``--urdf, --robot, --arms,
+    --heldout, --cache``) and the run's ``--dtype, --threads``; shared by the stream benches."""
+    ap.add_argument("--urdf", default="tests/assets/arm3dof_skew.urdf")
+    ap.add_argument("--robot", default="", help="a configs/robot choice (e.g. ur5, panda) instead of --urdf")
+    ap.add_argument("--arms", type=int, default=8, help="arms exploring in parallel")
+    ap.add_argument("--heldout", type=float, default=10.0, help="held-out duration [s] (one arm)")
+    ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--cache", default="runs/bench_cache/mlp_stream_{name}_{arms}arms.pt")
+
+
 def cached_stream(args, n_samples: int):
     """``(name, d)``: the stream of ``make_stream`` for ``args.robot`` / ``args.urdf`` with
     ``args.arms`` and ``args.heldout``, ``d = dict(key, x, y, xe, ye, info)``, read from
@@ -144,17 +156,11 @@ def run_row(opts: dict, x, y, xe, ye, chunk: int, checkpoints, dtype, seed: int 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--urdf", default="tests/assets/arm3dof_skew.urdf")
-    ap.add_argument("--robot", default="", help="a configs/robot choice (e.g. ur5, panda) instead of --urdf")
+    stream_arguments(ap)
     ap.add_argument("--samples", default="5000,10000,20000", help="checkpoints (streamed samples)")
     ap.add_argument("--chunk", type=int, default=10, help="samples per update call")
-    ap.add_argument("--arms", type=int, default=8, help="arms exploring in parallel")
-    ap.add_argument("--heldout", type=float, default=10.0, help="held-out duration [s] (one arm)")
     ap.add_argument("--rows", default="old,new,ratio32", help=f"option sets among {','.join(ROWS)}")
-    ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="learner seed (weights, sampling)")
-    ap.add_argument("--cache", default="runs/bench_cache/mlp_stream_{name}_{arms}arms.pt")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     checkpoints = sorted(int(s) for s in args.samples.split(","))
