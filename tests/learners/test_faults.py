@@ -2,7 +2,8 @@
 within 2x of the clean stream's held-out nMSE, never non-finite, with the rejected rows counted.
 
 The stream is a smooth trajectory through a 4-D input space (sums of sinusoids, in time order,
-as a robot's exploration stream is) with a smooth 2-D target; the robot's own ``h`` stream is
+as a robot's exploration stream is) with a smooth 2-D target, 1 % sensor noise on the training
+targets (``_noisy``); the robot's own ``h`` stream is
 measured by ``bench/bench_faults.py`` (README table). The MLP's x1e3 case runs in the default
 selection; the other MLP cases (seconds each), the gate-off check and the GP and LWPR streams (tens
 of seconds each) are marked slow.
@@ -16,6 +17,7 @@ from torch_aif.learners import make_predictor
 from torch_aif.learners.faults import FAULT_KINDS, inject_outliers, model_is_finite, nmse, stream
 
 N = 20000
+NOISE = 0.01
 
 
 def _trajectory(n, seed, d=4):
@@ -31,6 +33,20 @@ def _trajectory(n, seed, d=4):
     return x.float(), y.float()
 
 
+def _noisy(y, seed):
+    """Sensor noise on the training targets: ``NOISE`` (1 %) of each target's spread (std), seeded.
+
+    Why: on the noise-free 4-D stream the GP learns to nMSE ~2e-6, float32 round-off level, where
+    the result depends on the summation order (measured 2026-12-19: clean 1.7e-6 with 1 thread,
+    3.2e-6 with 2; x1e3 7.3e-6 with 1 thread, 0.9e-6 with 2), so "2x of clean" compared round-off,
+    not the gate. With 1 % noise on the training targets (held-out targets stay exact) the GP ends
+    at 1.7e-4 (1 thread) / 2.0e-4 (2 threads) and the ratios at 0.99-1.01x on both. A robot's
+    stream is noisy as well. LWPR's 2-D stream stays noise-free: its nMSE (0.06) is far above
+    round-off, and with the noise its class defaults end at 0.41."""
+    g = torch.Generator().manual_seed(seed)
+    return y + NOISE * y.std(0) * torch.randn(y.shape, generator=g, dtype=y.dtype)
+
+
 _DATA = {}
 
 
@@ -41,6 +57,8 @@ def _data(kind):
     if d not in _DATA:
         x, y = _trajectory(N, 0, d)
         xe, ye = _trajectory(2000, 1, d)
+        if d == 4:
+            y = _noisy(y, 3)
         _DATA[d] = (x, y, xe, ye)
     return _DATA[d]
 
@@ -68,17 +86,11 @@ def _clean(kind):
     return _CLEAN[kind]
 
 
-#: Found on 2026-12-19 (session 10), with the code of 70f6483 as well as HEAD, in a fresh install
-#: on the 2-core machine: the gp cases give 4.2x (x1e3: nMSE 7.3e-6 against 1.7e-6 clean) where
-#: session 9's runs gave 1.01x. Not explained yet (the packages were installed afresh that day);
-#: kept running and reported (strict=False: an XPASS shows when it passes again).
-_KNOWN = {"gp": [pytest.mark.xfail(reason="gp outlier cost 4.2x in the 2026-12-19 install, 1.01x before; "
-                                          "under investigation (issue 14)", strict=False)]}
 CASES = [(k, f) for k in ("mlp", "gp", "lwpr") for f in FAULT_KINDS]
 
 
 @pytest.mark.parametrize("kind,fault", [
-    pytest.param(k, f, marks=([pytest.mark.slow] if (k, f) != ("mlp", "x1e3") else []) + _KNOWN.get(k, []),
+    pytest.param(k, f, marks=([pytest.mark.slow] if (k, f) != ("mlp", "x1e3") else []) ,
                  id=f"{k}-{f}")
     for k, f in CASES])
 def test_one_percent_outliers_cost_at_most_2x(kind, fault):
