@@ -19,19 +19,7 @@ for robot in ur5 panda; do
   python train/paper.py robot=$robot predictor=mlp h=inertial progress=false name=s9_${robot}_mlp_inertial
   copy s9_${robot}_mlp_inertial $robot mlpinertial
 done
-# Noisy sensors (sim=noisy agent=noisy), home + 20 joint goals: the analytic models, the
-# structured learners learned under the noise (online learning on, then off)
-for robot in ur5 panda; do
-  N="robot=$robot sim=noisy agent=noisy goal.n_random=20 figures=false progress=false"
-  python train/reach.py $N predictor=analytic name=s9_${robot}_noisy_analytic
-  python train/reach.py $N g_v=projective h=inertial name=s9_${robot}_noisy_structured
-  python train/reach.py $N g_v=projective h=inertial learn_online=false \
-    pretrained=runs/reach/s9_${robot}_noisy_structured/learn name=s9_${robot}_noisy_structured_off
-  for r in noisy_analytic noisy_structured noisy_structured_off; do
-    cp "runs/reach/s9_${robot}_$r/metrics.json" "results/any_robot/$robot/reach_$r.json"
-  done
-  cp "runs/reach/s9_${robot}_noisy_structured/learn/metrics.json" "results/any_robot/$robot/learn_noisy_structured.json"
-done
+# Noisy sensors per robot: results/any_robot/noisy_commands.sh (session 11, with the goal's speed cap)
 # The UR5's perceive stage with the analytic models: 2 s, and 1.2 s logged at every step (the
 # belief loses the arm when the shoulder pan spins at ~26 rad/s: qd in its trajectory.npz)
 python train/perceive.py robot=ur5 predictor=analytic duration=2.0 progress=false name=s9_ur5_analytic

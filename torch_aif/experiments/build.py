@@ -225,6 +225,25 @@ def _gated(p, pcfg, which: str):
     return p
 
 
+def _goal_caps(c, arm, scales=None):
+    """Fill ``goal_max_speed`` / ``goal_max_accel`` (when not given) from the fractions:
+    ``goal_speed_fraction`` x the URDF velocity limits, ``goal_accel_fraction`` x ``qdd_max``, the
+    acceleration each joint's effort limit leaves after holding the arm against gravity, at its
+    worst sampled configuration (``scaling.body_scales``; measured here when the run does not
+    scale the config). A joint without a finite limit stays uncapped (``inf``)."""
+    out = {}
+    if c.goal_max_speed is None and c.goal_speed_fraction > 0:
+        v = arm.velocity_limit.detach().double().cpu() * float(c.goal_speed_fraction)
+        out["goal_max_speed"] = [float(x) if math.isfinite(x) and x > 0 else math.inf for x in v.tolist()]
+    if c.goal_max_accel is None and c.goal_accel_fraction > 0:
+        if scales is None:
+            from .scaling import body_scales
+            scales = body_scales(arm)
+        a = [x * float(c.goal_accel_fraction) for x in scales.qdd_max]
+        out["goal_max_accel"] = [float(x) if math.isfinite(x) and x > 0 else math.inf for x in a]
+    return dataclasses.replace(c, **out) if out else c
+
+
 def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bool = False):
     """The run's AgentConfig: with ``scale``, ``experiments.scaling.scaled_agent_config`` sizes
     the precisions and gains to the body (``body_scales(arm, camera)``; the values written in the
@@ -243,6 +262,7 @@ def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bo
         lim = arm.effort_limit.detach().cpu().tolist()
         if all(math.isfinite(x) and x > 0 for x in lim):
             c = dataclasses.replace(c, torque_limit=[float(x) for x in lim])
+    c = _goal_caps(c, arm, scales)
     if act is not None:
         c = dataclasses.replace(c, act=bool(act))
     try:

@@ -418,6 +418,35 @@ def block_robust(res: Results) -> str:
     return markdown(["run", "online learning of `h`", "joint goals within 0.01 rad", "max final error (rad)"], rows)
 
 
+#: rows of the any-robot noisy-sensor table: (models, file stem under results/any_robot/<robot>/)
+ANY_ROBOT_NOISY_ROWS = [
+    ("analytic", "reach_noisy_analytic"),
+    ("`g_v=projective h=inertial` learned under the noise", "reach_noisy_structured"),
+]
+
+
+def block_any_robot_noisy(res: Results) -> str:
+    """Noisy sensors per robot (``bash results/any_robot/noisy_commands.sh``): joint goals of the
+    reach, per robot that has the files, and the learned models' held-out nMSE."""
+    rows = []
+    for robot in ("default", "arm3dof", "ur5", "panda"):
+        for label, stem in ANY_ROBOT_NOISY_ROWS:
+            rel = f"any_robot/{robot}/{stem}.json"
+            if rel not in res.glob(f"any_robot/{robot}/{stem}.json"):
+                continue
+            r = res.json(rel)
+            learned = "-"
+            if "learn_nmse_h" in r:
+                learned = f"{sig(r['learn_nmse_g_v'])} / {sig(r['learn_nmse_h'])}"
+            rows.append([ROBOT_LABELS.get(robot, robot), label, learned,
+                         f"{r['n_success']}/{r['n_goals']}", sig(r["final_error_median"]),
+                         sig(r["final_error_max"]) + at_stop(r)])
+    if not rows:
+        raise MissingResult("missing results file: results/any_robot/<robot>/reach_noisy_analytic.json")
+    return markdown(["robot", "models", "held-out nMSE `g_v` / `h`", "joint goals within 0.01 rad (home + 20)",
+                     "median final error (rad)", "max final error (rad)"], rows)
+
+
 #: the adaptation runs kept as files: (run, file under results/)
 ADAPT_ROBUST_ROWS = [
     ("mlp, 0.5 kg, seed 0, outlier gate on (default)", "robust/default/adapt_mlp_gate"),
@@ -553,6 +582,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_structured": block_any_robot_structured,
     "any_robot_governor": block_any_robot_governor,
     "any_robot_speed": block_any_robot_speed,
+    "any_robot_noisy": block_any_robot_noisy,
     "noisy_online": block_noisy_online,
     "noisy": block_noisy,
     "robust": block_robust,

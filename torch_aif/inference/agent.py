@@ -66,7 +66,13 @@ class AgentConfig(CountsChanges):
     dynamics in the null space; no effect without ``rest`` or when ``n <= d_v``). Integral action
     of a joint goal (:class:`JointGoal`): ``goal_ki`` [1/s] (0 = off), ``goal_i_band`` [rad] (only
     joints that close to their goal integrate), ``goal_i_max`` [rad] (clamp of the offset): it
-    removes the steady-state error ``b / goal_kp`` a biased learned ``h`` leaves.
+    removes the steady-state error ``b / goal_kp`` a biased learned ``h`` leaves. Caps of the
+    attractor (``goals.attractor_acceleration``; ``None`` = uncapped, the default): ``goal_max_speed``
+    per joint [rad/s] (the reference velocity ``Kp/Kd dir`` is clamped to it: a cruise at that speed
+    far from the goal), ``goal_max_accel`` per joint [rad/s^2] (the desired acceleration is clamped
+    to it). ``goal_speed_fraction`` / ``goal_accel_fraction`` (0 = off) let the experiments fill
+    them from the body: that fraction of the URDF velocity limits / of the acceleration the effort
+    limits leave after holding the arm (``experiments.build.agent_config``).
 
     Glitching sensors: ``sensor_huber`` (0 = off, the paper's quadratic energies): the sensory
     terms use the Huber energy with this threshold in standard deviations ``1/sqrt(P)``
@@ -106,6 +112,10 @@ class AgentConfig(CountsChanges):
     goal_ki: float = 1.0
     goal_i_band: float = 0.15
     goal_i_max: float = 0.2
+    goal_max_speed: Optional[List[float]] = None
+    goal_max_accel: Optional[List[float]] = None
+    goal_speed_fraction: float = 0.0
+    goal_accel_fraction: float = 0.0
     image_damping: float = 1e-3
     image_null_gain: float = 1.0
     sensor_huber: float = 0.0
@@ -116,8 +126,11 @@ class AgentConfig(CountsChanges):
 
     @classmethod
     def for_noise(cls, **overrides) -> "AgentConfig":
-        """Preset for noisy sensors (about 0.01 rad, 0.05 rad/s, 1 px): lower sensor precisions."""
-        base = dict(p_q=20.0, p_qd=20.0, p_v=3e-3, p_vd=2e-4, sensor_huber=1.0)
+        """Preset for noisy sensors (about 0.01 rad, 0.05 rad/s, 1 px): lower sensor precisions,
+        Huber sensory energies, and the goal's cruise at the URDF velocity limits
+        (``goal_speed_fraction=1``: filled in by the experiments, which know the arm; give
+        ``goal_max_speed`` when using the agent directly)."""
+        base = dict(p_q=20.0, p_qd=20.0, p_v=3e-3, p_vd=2e-4, sensor_huber=1.0, goal_speed_fraction=1.0)
         base.update(overrides)
         return cls(**base)
 
@@ -139,7 +152,7 @@ class AgentConfig(CountsChanges):
                 bad(name, "must be > 0")
         for name in ("p_q", "p_qd", "p_v", "p_vd", "p_h", "gn_gain", "gn_damping", "k_a",
                      "sensory_c", "dt_a", "image_damping", "image_null_gain", "goal_ki", "goal_i_band",
-                     "goal_i_max", "sensor_huber"):
+                     "goal_i_max", "sensor_huber", "goal_speed_fraction", "goal_accel_fraction"):
             v = getattr(self, name)
             if not (v >= 0) or v == float("inf"):
                 bad(name, "must be finite and >= 0 (0 turns it off)")
@@ -163,6 +176,11 @@ class AgentConfig(CountsChanges):
             lim = list(self.torque_limit)
             if len(lim) == 0 or not all(isinstance(x, (int, float)) and x > 0 for x in lim):
                 bad("torque_limit", "must be None or a non-empty list of positive numbers")
+        for name in ("goal_max_speed", "goal_max_accel"):
+            lim = getattr(self, name)
+            if lim is not None and (len(lim) == 0 or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in lim)):
+                bad(name, "must be None or a non-empty list of numbers > 0 (inf = that joint uncapped)")
         return self
 
 
@@ -309,6 +327,10 @@ class ActiveInferenceAgent(nn.Module):
                     raise TypeError(f"{mname} has {p.dtype} parameters but mu0 is {mu0.dtype}; "
                                     f"cast the model with .to({mu0.dtype})")
                 break
+        for name in ("goal_max_speed", "goal_max_accel"):
+            cap = getattr(self.config, name)
+            if cap is not None and len(cap) not in (1, n):
+                raise ValueError(f"config.{name} has {len(cap)} entries, the arm has {n} joints")
         lim = self.config.torque_limit
         if lim is not None:
             if len(lim) not in (1, n):
@@ -354,7 +376,7 @@ class ActiveInferenceAgent(nn.Module):
             if state is not None:
                 self._check_target("q_star", q_star, state.mu.shape[-1])
             goal = JointGoal(q_star, form, prec, c.goal_kp, c.goal_kd, ki=c.goal_ki, band=c.goal_i_band,
-                             limit=c.goal_i_max)
+                             limit=c.goal_i_max, max_speed=c.goal_max_speed, max_accel=c.goal_max_accel)
         elif v_star is not None:
             v_star = torch.as_tensor(v_star)
             if state is not None:
@@ -364,7 +386,8 @@ class ActiveInferenceAgent(nn.Module):
                 if state is not None:
                     self._check_target("rest", rest, state.mu.shape[-1])
             goal = ImageGoal(v_star, form, prec, c.goal_kp, c.goal_kd, c.image_damping,
-                             rest=rest, null_gain=c.image_null_gain)
+                             rest=rest, null_gain=c.image_null_gain, max_speed=c.goal_max_speed,
+                             max_accel=c.goal_max_accel)
         if goal is None:
             self.goals = ()
             return

@@ -54,13 +54,54 @@ def damped_pseudo_inverse_direction(J: Tensor, err: Tensor, damping: float) -> T
     return (J.transpose(-1, -2) @ w.unsqueeze(-1)).squeeze(-1)
 
 
+def _caps(name: str, values) -> Optional[tuple]:
+    """A per-joint cap as a tuple of floats (``None`` = none), each > 0 (``inf`` = that joint uncapped)."""
+    if values is None:
+        return None
+    vals = tuple(float(x) for x in values)
+    if len(vals) == 0 or not all(x > 0 for x in vals):
+        raise ValueError(f"goal {name} must be None or a non-empty list of numbers > 0 (inf = no cap), "
+                         f"got {list(values)}")
+    return vals
+
+
+def attractor_acceleration(direction: Tensor, mu1: Tensor, kp: float, kd: float,
+                           max_speed: Optional[tuple] = None, max_accel: Optional[tuple] = None) -> Tensor:
+    """The attractor's desired acceleration ``(..., n)``.
+
+    Uncapped: ``Kp dir - Kd mu1``. With ``max_speed`` (``v_max (n,)`` [rad/s], or one value for
+    all joints), that is ``Kd (v_ref - mu1)`` with the reference velocity ``v_ref = Kp/Kd dir``,
+    and the joints where ``|v_ref| > v_max`` get ``Kd (+-v_max - mu1)`` instead: far from the goal
+    a cruise at ``v_max`` rather than a demanded speed that grows with the distance; below the cap
+    the value is the uncapped one bit for bit. With ``max_accel`` (``a_max (n,)``
+    [rad/s^2]) the result is clamped to ``+-a_max``. Why: an arm cannot follow an attractor that
+    asks for more speed or acceleration than its joints and effort limits allow; the belief then
+    runs ahead of the arm, held back only by the sensory terms, which noisy-sensor precisions
+    (and Huber energies) make weak (issue 10: the UR5 and the Panda under ``agent=noisy``).
+    """
+    desired = kp * direction - kd * mu1
+    if max_speed is not None:
+        v_max = mu1.new_tensor(max_speed)
+        v_ref = direction * (kp / kd)
+        capped = kd * (torch.maximum(torch.minimum(v_ref, v_max), -v_max) - mu1)
+        desired = torch.where(v_ref.abs() > v_max, capped, desired)     # below the cap: bit for bit
+    if max_accel is not None:
+        a_max = mu1.new_tensor(max_accel)
+        desired = torch.maximum(torch.minimum(desired, a_max), -a_max)
+    return desired
+
+
 class _Goal(CountsChanges):
-    """Base of goal terms: ``energy(belief, g_v, jvp_mode) -> (...)``."""
+    """Base of goal terms: ``energy(belief, g_v, jvp_mode) -> (...)``.
+
+    ``max_speed``, ``max_accel``: optional per-joint caps of the attractor form
+    (:func:`attractor_acceleration`); ``None`` = uncapped (the paper's attractor)."""
 
     space = "none"
 
     def __init__(self, target: Tensor, form: str = "attractor", precision: float = 0.01,
-                 kp: float = 25.0, kd: float = 10.0, name: str = "goal"):
+                 kp: float = 25.0, kd: float = 10.0, name: str = "goal",
+                 max_speed=None, max_accel=None):
         if form not in GOAL_FORMS:
             raise ValueError(f"goal form must be one of {GOAL_FORMS}, got {form!r}")
         if not torch.is_tensor(target):
@@ -76,6 +117,8 @@ class _Goal(CountsChanges):
         self.kp = float(kp)
         self.kd = float(kd)
         self.name = name
+        self.max_speed = _caps("max_speed", max_speed)
+        self.max_accel = _caps("max_accel", max_accel)
 
     def direction(self, mu: Tensor, g_v, jvp_mode: str) -> Tensor:
         raise NotImplementedError
@@ -84,7 +127,8 @@ class _Goal(CountsChanges):
         """The goal term ``(...)`` (see the module docstring for the two forms)."""
         mu, mu1, mu2 = belief
         if self.form == "attractor":
-            desired = self.kp * self.direction(mu, g_v, jvp_mode) - self.kd * mu1
+            desired = attractor_acceleration(self.direction(mu, g_v, jvp_mode), mu1, self.kp, self.kd,
+                                             self.max_speed, self.max_accel)
             e = mu2 - desired
         else:
             e = self.static_error(mu, g_v)
@@ -150,8 +194,8 @@ class JointGoal(_Goal):
     _second = "offset"
 
     def __init__(self, target, form="attractor", precision=0.01, kp=25.0, kd=10.0, name: str = "goal",
-                 ki: float = 0.0, band: float = 0.15, limit: float = 0.2):
-        super().__init__(target, form, precision, kp, kd, name)
+                 ki: float = 0.0, band: float = 0.15, limit: float = 0.2, max_speed=None, max_accel=None):
+        super().__init__(target, form, precision, kp, kd, name, max_speed, max_accel)
         for k, val in (("ki", ki), ("band", band), ("limit", limit)):
             if not (float(val) >= 0) or float(val) == float("inf"):
                 raise ValueError(f"joint goal {k} must be finite and >= 0, got {val}")
@@ -210,8 +254,8 @@ class ImageGoal(_Goal):
 
     def __init__(self, target, form="attractor", precision=0.01, kp=25.0, kd=10.0,
                  damping: float = 1e-3, name: str = "goal", rest: Optional[Tensor] = None,
-                 null_gain: float = 0.0):
-        super().__init__(target, form, precision, kp, kd, name)
+                 null_gain: float = 0.0, max_speed=None, max_accel=None):
+        super().__init__(target, form, precision, kp, kd, name, max_speed, max_accel)
         if not (float(damping) >= 0):
             raise ValueError(f"image goal damping must be >= 0, got {damping}")
         if not (float(null_gain) >= 0):
@@ -238,10 +282,14 @@ class ImageGoal(_Goal):
 
 def make_goal(space: str, target: Tensor, form: str, precision: float, kp: float, kd: float,
               damping: float = 1e-3, name: str = "goal", rest: Optional[Tensor] = None,
-              null_gain: float = 0.0, integral: Optional[dict] = None) -> Optional[_Goal]:
-    """Factory: ``space in ("joint", "image")``; ``integral``: ``ki, band, limit`` of a joint goal."""
+              null_gain: float = 0.0, integral: Optional[dict] = None, max_speed=None,
+              max_accel=None) -> Optional[_Goal]:
+    """Factory: ``space in ("joint", "image")``; ``integral``: ``ki, band, limit`` of a joint goal;
+    ``max_speed``, ``max_accel``: the attractor's per-joint caps."""
     if space == "joint":
-        return JointGoal(target, form, precision, kp, kd, name, **(integral or {}))
+        return JointGoal(target, form, precision, kp, kd, name, **(integral or {}),
+                         max_speed=max_speed, max_accel=max_accel)
     if space == "image":
-        return ImageGoal(target, form, precision, kp, kd, damping, name, rest, null_gain)
+        return ImageGoal(target, form, precision, kp, kd, damping, name, rest, null_gain,
+                         max_speed=max_speed, max_accel=max_accel)
     raise ValueError(f"goal space must be 'joint' or 'image', got {space!r}")
