@@ -115,6 +115,42 @@ def test_first_and_second_derivatives_match_finite_differences():
     assert torch.autograd.gradgradcheck(p, (xs,), eps=1e-6, atol=1e-4, rtol=1e-3)
 
 
+def _zoo_or_asset(name):
+    if name == "panda":
+        from torch_aif.robot.zoo import load_zoo_arm
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return load_zoo_arm("panda", dtype=torch.float64)
+    return _arm(name)
+
+
+def _true_body(arm) -> InertialPredictor:
+    """The predictor with the arm's own inertial parameters and damping as its estimate."""
+    p = InertialPredictor(arm).double()
+    p.phi.copy_(torch.cat([arm.inertial_parameters().reshape(-1), arm.damping]))
+    return p
+
+
+@pytest.mark.parametrize("name", ["skew3", "general4", "panda"])
+def test_with_the_true_body_it_is_the_arms_forward_dynamics(name):
+    """``M_theta^-1 (a - b_theta - beta qd)`` at ``theta`` = the arm's parameters is
+    ``Arm.forward_dynamics`` (its own CRBA, RNEA and Cholesky solve, checked against Pinocchio)."""
+    arm = _zoo_or_asset(name)
+    x, y = _random_rows(arm, 64, seed=2)
+    with torch.no_grad():
+        out = _true_body(arm)(x)
+    torch.testing.assert_close(out, y, rtol=1e-12, atol=1e-12 * float(y.abs().max()))
+
+
+@pytest.mark.parametrize("name", ["skew3", "panda"])
+def test_input_jacobian_matches_finite_differences(name):
+    """``d qdd / d(a, q, qd)`` by autograd (what the agent uses) against central differences, float64."""
+    arm = _zoo_or_asset(name)
+    p = _true_body(arm)
+    x, _ = _random_rows(arm, 2, seed=3)
+    assert torch.autograd.gradcheck(p, (x.clone().requires_grad_(True),), eps=1e-5, atol=1e-6, rtol=1e-6)
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
 @pytest.mark.parametrize("shape", [(), (1,), (2, 5)])
 def test_shapes_and_dtypes(dtype, shape):

@@ -128,13 +128,13 @@ class InertialPredictor(KinematicPredictor):
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         n = self.n
-        a, q, qd = x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
+        a, q, qd = x.split(n, -1)
         phi = self.phi.to(x.dtype)
         theta, beta = phi[:10 * n].reshape(n, 10), phi[10 * n:]
         M, bias = self.kinematics.dynamics_with(theta, q, qd)
         if self.armature:
             M = M + self.armature * torch.eye(n, dtype=M.dtype, device=M.device)
-        return torch.linalg.solve(M, (a - bias - beta * qd).unsqueeze(-1)).squeeze(-1)
+        return torch.linalg.solve(M, a - bias - beta * qd)
 
     # ------------------------------------------------------------------ update
     def _regressor(self, q, qd, qdd) -> torch.Tensor:

@@ -98,8 +98,21 @@ def _np_inertia6(J):
 # Linear maps (built once, exact in float64) that turn a 6-vector into crm(V) and a flattened
 # pseudo-inertia into a spatial inertia with one matmul each: far fewer torch ops than assembling
 # skew blocks with stack/cat, which is what costs at small batch.
+def _np_pseudo_inertia(theta):
+    """``theta = (m, m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz)`` (10,) -> the pseudo-inertia (4, 4)
+    ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]`` (linear in ``theta``)."""
+    m, h, (xx, xy, xz, yy, yz, zz) = theta[0], theta[1:4], theta[4:]
+    I = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    out = np.zeros((4, 4))
+    out[:3, :3] = 0.5 * np.trace(I) * np.eye(3) - I
+    out[:3, 3] = out[3, :3] = h
+    out[3, 3] = m
+    return out
+
+
 _CRM_MAP = np.stack([_np_crm(e).reshape(36) for e in np.eye(6)])                   # (6, 36)
 _J_TO_I6_MAP = np.stack([_np_inertia6(e.reshape(4, 4)).reshape(36) for e in np.eye(16)])  # (16, 36)
+_THETA_TO_J_MAP = np.stack([_np_pseudo_inertia(e).reshape(16) for e in np.eye(10)])        # (10, 16)
 
 
 class Arm(nn.Module):
@@ -441,6 +454,7 @@ class Arm(nn.Module):
         cbuf("_ref_to_world", shift)                              # (4, 4) reference frame -> world
         cbuf("_crm_map", _CRM_MAP)                                # (6, 36)
         cbuf("_J_to_I6", _J_TO_I6_MAP)                            # (16, 36)
+        cbuf("_theta_to_J", _THETA_TO_J_MAP)                      # (10, 16)
         self.register_buffer("_triu", torch.ones(n, n, dtype=torch.bool, device=self.gravity.device).triu(),
                              persistent=False)
         self._consts_cache = None
@@ -522,11 +536,12 @@ class Arm(nn.Module):
         return torch.mm(Jw.reshape(B * n, 16), self._J_to_I6).reshape(B, n, 6, 6)
 
     @staticmethod
-    def _rnea_core(S, I6, qd, qdd, a0, crm_map):
-        """RNEA (Featherstone Table 5.1) in reference coordinates: (B, n) -> (B, n)
-        ``M qdd + C qd (+ G when a0 is given)``. ``V_k = sum_{j<=k} S_j qd_j``,
-        ``A_k = a_0 + sum_{j<=k} (S_j qdd_j + V_j x S_j qd_j)``, ``f_k = I_k A_k + V_k x* I_k V_k``,
-        ``tau_k = S_k . sum_{j>=k} f_j``."""
+    def _body_forces(S, I6, qd, qdd, a0, crm_map):
+        """The RNEA's forward pass (Featherstone Table 5.1) in reference coordinates:
+        ``S (B, n, 6)``, ``I6 (B, n, 6, 6)``, ``qd, qdd (B, n)`` -> the net spatial forces
+        ``f (B, n, 6)`` of the bodies, ``V_k = sum_{j<=k} S_j qd_j``,
+        ``A_k = a_0 + sum_{j<=k} (S_j qdd_j + V_j x S_j qd_j)``, ``f_k = I_k A_k + V_k x* I_k V_k``
+        (``qdd=None``: 0; ``a0=None``: no gravity)."""
         # matrix-vector products as bmm on (B n, 6, 6) @ (B n, 6, 1): fewest ops at batch 1 and
         # faster than broadcast multiply + sum at large batch (torch 2.x CPU)
         B, n = qd.shape
@@ -543,7 +558,13 @@ class Arm(nn.Module):
         IV = torch.bmm(I6, V)
         # V x* (I V) = -crm(V)^T (I V)
         f = torch.bmm(I6, A.reshape(B * n, 6, 1)) - torch.bmm(Cm.transpose(1, 2), IV)
-        F = f.reshape(B, n, 6).flip(-2).cumsum(-2).flip(-2)
+        return f.reshape(B, n, 6)
+
+    @staticmethod
+    def _rnea_core(S, I6, qd, qdd, a0, crm_map):
+        """RNEA in reference coordinates: (B, n) -> (B, n) ``M qdd + C qd (+ G when a0 is
+        given)``, ``tau_k = S_k . sum_{j>=k} f_j`` with the body forces of :meth:`_body_forces`."""
+        F = Arm._body_forces(S, I6, qd, qdd, a0, crm_map).flip(-2).cumsum(-2).flip(-2)
         return (S * F).sum(-1)
 
     def _crba_core(self, T, z, o, c, consts):
@@ -655,16 +676,9 @@ class Arm(nn.Module):
         return torch.cat([self.body_mass[:, None], self.body_first_moment, I[:, iu[:, 0], iu[:, 1]]], -1)
 
     def _pseudo_inertias(self, theta: torch.Tensor) -> torch.Tensor:
-        """``theta (..., n, 10) -> J (..., n, 4, 4)``, ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]``."""
-        m, h, i6 = theta[..., 0], theta[..., 1:4], theta[..., 4:]
-        xx, xy, xz, yy, yz, zz = i6.unbind(-1)
-        I = torch.stack([torch.stack([xx, xy, xz], -1), torch.stack([xy, yy, yz], -1),
-                         torch.stack([xz, yz, zz], -1)], -2)
-        eye = torch.eye(3, dtype=theta.dtype, device=theta.device)
-        Sig = 0.5 * (xx + yy + zz)[..., None, None] * eye - I
-        top = torch.cat([Sig, h.unsqueeze(-1)], -1)
-        bottom = torch.cat([h, m.unsqueeze(-1)], -1).unsqueeze(-2)
-        return torch.cat([top, bottom], -2)
+        """``theta (..., n, 10) -> J (..., n, 4, 4)``, ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]``
+        (one product with a constant map: ``J`` is linear in ``theta``)."""
+        return torch.matmul(theta, self._theta_to_J).reshape(*theta.shape[:-1], 4, 4)
 
     def _check_theta(self, theta: torch.Tensor) -> torch.Tensor:
         if not torch.is_tensor(theta) or theta.shape != (self.n_dof, 10):
@@ -687,7 +701,7 @@ class Arm(nn.Module):
         n, shape = self.n_dof, q.shape[:-1]
         T, S = self._fast_geometry(q.reshape(-1, n))
         N = T.shape[0]
-        basis = self._pseudo_inertias(torch.eye(10, dtype=q.dtype, device=q.device))      # (10, 4, 4)
+        basis = self._theta_to_J.reshape(10, 4, 4)                                       # J of each unit parameter
         T3 = T.reshape(N * n, 1, 4, 4)
         Jw = torch.matmul(torch.matmul(T3, basis), T3.transpose(-1, -2))                 # (N n, 10, 4, 4)
         I6 = torch.mm(Jw.reshape(-1, 16), self._J_to_I6).reshape(N, n, 10, 6, 6)
@@ -707,24 +721,32 @@ class Arm(nn.Module):
         """``M(q)`` (..., n, n) and ``C(q, qd) qd + G(q)`` (..., n) of this arm's kinematic tree
         with the inertial parameters ``theta (n, 10)`` in place of its own (no damping).
 
-        ``M_ij = S_i . Ic_max(i,j) S_j`` with the composite inertias ``Ic_k = sum_{l >= k} I_l``
-        (CRBA in the reference frame), the bias by RNEA; differentiable in ``theta``, ``q`` and
-        ``qd``. For ``theta = inertial_parameters()`` they equal :meth:`mass_matrix` and
-        ``bias_forces - damping qd``. ``theta`` need not be physical (a least-squares estimate).
+        One kinematic pass shared by both, in the reference frame: with ``S_i`` the joints'
+        motion subspaces, ``I_k`` the bodies' spatial inertias (from ``theta``) and ``f_k`` the
+        RNEA's body forces (:meth:`_body_forces`), and ``P_k = [S_i [i <= k]]_i (6, n)`` the
+        columns of the joints that move body ``k``,
+
+            M = sum_k P_k^T I_k P_k,   bias = sum_k P_k^T f_k
+
+        (CRBA with the composite inertias expanded, and the RNEA's backward pass): two batched
+        products over ``(6 n, n)``. Differentiable in ``theta``, ``q`` and ``qd``. For
+        ``theta = inertial_parameters()`` they equal :meth:`mass_matrix` and
+        ``bias_forces - damping qd`` (to rounding). ``theta`` need not be physical (a
+        least-squares estimate); ``M`` is symmetric to rounding.
         """
         theta = self._check_theta(theta)
         q, qd = self._broadcast(q=q, qd=qd)
         n, shape = self.n_dof, q.shape[:-1]
         T, S = self._fast_geometry(q.reshape(-1, n))
+        N = T.shape[0]
         I6 = self._spatial_inertias(T, self._pseudo_inertias(theta))                      # (N, n, 6, 6)
         a0 = torch.cat([self.gravity.new_zeros(3), -self.gravity])
-        bias = self._rnea_core(S, I6, qd.reshape(-1, n), None, a0, self._crm_map)
-        Ic = I6.flip(1).cumsum(1).flip(1)
-        U = torch.matmul(Ic, S.unsqueeze(1).transpose(-1, -2)).transpose(-1, -2)          # (N, k, j, 6) = Ic_k S_j
-        idx = torch.arange(n, device=q.device)
-        kmax = torch.maximum(idx[:, None], idx[None, :])
-        M = (S.unsqueeze(2) * U[:, kmax, idx[None, :]]).sum(-1)
-        M = 0.5 * (M + M.transpose(-1, -2))
+        f = self._body_forces(S, I6, qd.reshape(-1, n), None, a0, self._crm_map)          # (N, n, 6)
+        P = S.transpose(1, 2).unsqueeze(1) * self._tril.reshape(n, 1, n)                  # (N, k, 6, i)
+        IP = torch.bmm(I6.reshape(N * n, 6, 6), P.reshape(N * n, 6, n))                   # (N k, 6, i)
+        Pt = P.reshape(N, 6 * n, n).transpose(1, 2)                                        # (N, i, 6 k)
+        M = torch.bmm(Pt, IP.reshape(N, 6 * n, n))
+        bias = torch.bmm(Pt, f.reshape(N, 6 * n, 1))
         return M.reshape(*shape, n, n), bias.reshape(*shape, n)
 
     def kinetic_energy(self, q, qd) -> torch.Tensor:
