@@ -95,9 +95,6 @@ def _np_inertia6(J):
     return out
 
 
-# Linear maps (built once, exact in float64) that turn a 6-vector into crm(V) and a flattened
-# pseudo-inertia into a spatial inertia with one matmul each: far fewer torch ops than assembling
-# skew blocks with stack/cat, which is what costs at small batch.
 def _np_pseudo_inertia(theta):
     """``theta = (m, m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz)`` (10,) -> the pseudo-inertia (4, 4)
     ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]`` (linear in ``theta``)."""
@@ -110,6 +107,10 @@ def _np_pseudo_inertia(theta):
     return out
 
 
+# Linear maps (built once, exact in float64) that turn a 6-vector into crm(V), a flattened
+# pseudo-inertia into a spatial inertia and the 10 inertial parameters into a pseudo-inertia with
+# one matmul each: far fewer torch ops than assembling skew blocks with stack/cat, which is what
+# costs at small batch.
 _CRM_MAP = np.stack([_np_crm(e).reshape(36) for e in np.eye(6)])                   # (6, 36)
 _J_TO_I6_MAP = np.stack([_np_inertia6(e.reshape(4, 4)).reshape(36) for e in np.eye(16)])  # (16, 36)
 _THETA_TO_J_MAP = np.stack([_np_pseudo_inertia(e).reshape(16) for e in np.eye(10)])        # (10, 16)
