@@ -144,11 +144,38 @@ def test_with_the_true_body_it_is_the_arms_forward_dynamics(name):
 
 @pytest.mark.parametrize("name", ["skew3", "panda"])
 def test_input_jacobian_matches_finite_differences(name):
-    """``d qdd / d(a, q, qd)`` by autograd (what the agent uses) against central differences, float64."""
+    """``d qdd / d(a, q, qd)`` (the analytic Jacobian behind autograd) against central differences, float64."""
     arm = _zoo_or_asset(name)
     p = _true_body(arm)
     x, _ = _random_rows(arm, 2, seed=3)
     assert torch.autograd.gradcheck(p, (x.clone().requires_grad_(True),), eps=1e-5, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["general4", "panda"])
+def test_jacobian_by_every_route_is_the_arms(name):
+    """The analytic input Jacobian through every route the agent may take (autograd,
+    ``torch.func`` VJP under vmap, forward mode, a dual tensor) and its derivative (``torch.func.grad``
+    over the Jacobian) equal autograd through ``Arm.forward_dynamics`` at the true body."""
+    from torch_aif.inference.free_energy import model_jacobian
+    import torch.autograd.forward_ad as fwAD
+    arm = _zoo_or_asset(name)
+    p = _true_body(arm)
+    x, _ = _random_rows(arm, 3, seed=4)
+    n = arm.n_dof
+    ref_fn = lambda x: arm.forward_dynamics(x[..., n:2 * n], x[..., 2 * n:], x[..., :n])   # noqa: E731
+    J_ref = model_jacobian(ref_fn, x)[1]
+    tol = dict(rtol=1e-9, atol=1e-9 * float(J_ref.abs().max()))
+    torch.testing.assert_close(torch.autograd.functional.jacobian(p, x).diagonal(dim1=0, dim2=2).permute(2, 0, 1),
+                               J_ref, **tol)
+    for mode in ("reverse", "forward"):
+        torch.testing.assert_close(model_jacobian(p, x, mode)[1], J_ref, **tol)
+    t = torch.randn_like(x)
+    with fwAD.dual_level():
+        tangent = fwAD.unpack_dual(p(fwAD.make_dual(x.clone().requires_grad_(True), t))).tangent
+    torch.testing.assert_close(tangent, (J_ref @ t.unsqueeze(-1)).squeeze(-1), **tol)
+    hess = lambda f: torch.func.grad(lambda x: (model_jacobian(f, x)[1] ** 2).sum())(x)   # noqa: E731
+    H_ref = hess(ref_fn)
+    torch.testing.assert_close(hess(p), H_ref, rtol=1e-8, atol=1e-8 * float(H_ref.abs().max()))
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])

@@ -76,6 +76,30 @@ def test_regressor_reads_no_inertial_buffer_and_dynamics_with_is_linear():
     torch.testing.assert_close(torch.einsum("bij,bj->bi", M1, qdd) + b1, torch.einsum("bikp,kp->bi", Y, t1))
 
 
+@pytest.mark.parametrize("name", BODIES)
+def test_forward_dynamics_with_and_its_analytic_jacobian(name):
+    """``forward_dynamics_with`` at the true body is ``forward_dynamics``; at another body (with
+    armature) its analytic ``d qdd / d(tau, q, qd)`` equals autograd through it."""
+    arm = _arm(name)
+    n = arm.n_dof
+    q, qd, tau = random_state(arm, (4,), seed=7)
+    theta = arm.inertial_parameters()
+    ref = arm.forward_dynamics(q, qd, tau)
+    out = arm.forward_dynamics_with(theta, arm.damping, q, qd, tau)
+    torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-12 * float(ref.abs().max()))
+    g = torch.Generator().manual_seed(1)
+    theta = theta * (1 + 0.3 * torch.rand(n, 10, generator=g, dtype=torch.float64))
+    beta = torch.rand(n, generator=g, dtype=torch.float64)
+    x = torch.cat([tau, q, qd], -1)
+    fd = lambda x: arm.forward_dynamics_with(theta, beta, x[..., n:2 * n], x[..., 2 * n:], x[..., :n],   # noqa: E731
+                                             armature=0.01)
+    y, J = arm.forward_dynamics_with(theta, beta, q, qd, tau, armature=0.01, jacobian=True)
+    assert J.shape == (4, n, 3 * n)
+    J_ref = torch.autograd.functional.jacobian(fd, x).diagonal(dim1=0, dim2=2).permute(2, 0, 1)
+    torch.testing.assert_close(y, fd(x), rtol=0, atol=0)
+    torch.testing.assert_close(J, J_ref, rtol=1e-10, atol=1e-10 * float(J_ref.abs().max()))
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
 @pytest.mark.parametrize("shape", [(), (2, 3)])
 def test_leading_shapes_and_dtypes(dtype, shape):

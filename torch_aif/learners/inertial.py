@@ -64,6 +64,46 @@ def _f64(t: torch.Tensor) -> torch.Tensor:
     return t.to(torch.float64)
 
 
+class _KnownJacobian(torch.autograd.Function):
+    """``y = value(x)`` whose derivative ``J = dy/dx (N, m, k)`` is given by ``jacobian(x)``
+    (analytically): the gradient is ``g -> g J`` and the forward-mode tangent ``J t``, instead of
+    a pass back through ``value``'s graph per output (what the input Jacobian costs at batch 1).
+    ``J`` is computed at the first backward; without a graph of the gradient (plain
+    ``backward``) it is kept for the next ones (``torch.autograd.functional.jacobian`` runs one
+    per output), with one (``create_graph``, ``torch.func`` transforms) it is recomputed
+    differentiably, so higher derivatives come from autograd through ``jacobian``. The vmap rule
+    is generated (``torch.func.vmap`` over the VJP, as ``model_jacobian`` does)."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(x, value, jacobian):
+        return value(x).clone()
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        x, _, ctx.jacobian = inputs
+        ctx.kept = None
+        ctx.save_for_backward(x)
+        ctx.save_for_forward(x)
+
+    @staticmethod
+    def backward(ctx, g):
+        (x,) = ctx.saved_tensors
+        if torch.is_grad_enabled():
+            J = ctx.jacobian(x)
+        else:
+            if ctx.kept is None:
+                ctx.kept = ctx.jacobian(x)
+            J = ctx.kept
+        return (g.unsqueeze(-2) @ J).squeeze(-2), None, None
+
+    @staticmethod
+    def jvp(ctx, t, _, __):
+        (x,) = ctx.saved_tensors
+        return (ctx.jacobian(x) * t.unsqueeze(-2)).sum(-1)
+
+
 class InertialPredictor(KinematicPredictor):
     """``h``: ``cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` with learned inertial parameters.
 
@@ -127,14 +167,21 @@ class InertialPredictor(KinematicPredictor):
 
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() and x.requires_grad:     # autograd may ask for dqdd/dx
+            return _KnownJacobian.apply(x, self._qdd, self._qdd_jacobian)
+        return self._qdd(x)
+
+    def _qdd(self, x: torch.Tensor, jacobian: bool = False):
+        """``x (N, 3n) -> qdd (N, n)`` (and, with ``jacobian``, ``d qdd / dx (N, n, 3n)``) by
+        :meth:`torch_aif.robot.Arm.forward_dynamics_with` at the current estimate."""
         n = self.n
         a, q, qd = x.split(n, -1)
         phi = self.phi.to(x.dtype)
-        theta, beta = phi[:10 * n].reshape(n, 10), phi[10 * n:]
-        M, bias = self.kinematics.dynamics_with(theta, q, qd)
-        if self.armature:
-            M = M + self.armature * torch.eye(n, dtype=M.dtype, device=M.device)
-        return torch.linalg.solve(M, a - bias - beta * qd)
+        return self.kinematics.forward_dynamics_with(phi[:10 * n].reshape(n, 10), phi[10 * n:], q, qd, a,
+                                                     armature=self.armature, jacobian=jacobian)
+
+    def _qdd_jacobian(self, x: torch.Tensor) -> torch.Tensor:
+        return self._qdd(x, jacobian=True)[1]
 
     # ------------------------------------------------------------------ update
     def _regressor(self, q, qd, qdd) -> torch.Tensor:

@@ -26,6 +26,7 @@ CONVENTIONS
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -114,6 +115,16 @@ def _np_pseudo_inertia(theta):
 _CRM_MAP = np.stack([_np_crm(e).reshape(36) for e in np.eye(6)])                   # (6, 36)
 _J_TO_I6_MAP = np.stack([_np_inertia6(e.reshape(4, 4)).reshape(36) for e in np.eye(16)])  # (16, 36)
 _THETA_TO_J_MAP = np.stack([_np_pseudo_inertia(e).reshape(16) for e in np.eye(10)])        # (10, 16)
+
+
+class _RNEAPass(NamedTuple):
+    """The RNEA's forward pass in reference coordinates (:meth:`Arm._body_forces`), per body ``k``."""
+    V: torch.Tensor      # (B, n, 6) spatial velocity
+    CV: torch.Tensor     # (B, n, 6, 6) crm(V)
+    c: torch.Tensor      # (B, n, 6) V_k x S_k qd_k
+    A: torch.Tensor      # (B, n, 6) spatial acceleration (gravity as a base acceleration)
+    IV: torch.Tensor     # (B, n, 6) I_k V_k
+    f: torch.Tensor      # (B, n, 6) net spatial force
 
 
 class Arm(nn.Module):
@@ -450,6 +461,7 @@ class Arm(nn.Module):
         cbuf("_feat_phase", [0.0, math.pi / 2, math.pi / 2])
         cbuf("_zo_sel", zo_sel)                                   # (n, 16, 6)
         cbuf("_tril", np.tril(np.ones((n, n)))[:, :, None])       # (n, n, 1): body k >= joint i
+        cbuf("_mask_mki", np.tril(np.ones((n, n))).T[:, :, None] * np.tril(np.ones((n, n)))[None])  # [k >= m, i]
         cbuf("_rev", rev.astype(np.float64)[:, None])             # (n, 1)
         cbuf("_pris", (~rev).astype(np.float64)[:, None])
         cbuf("_ref_to_world", shift)                              # (4, 4) reference frame -> world
@@ -537,35 +549,34 @@ class Arm(nn.Module):
         return torch.mm(Jw.reshape(B * n, 16), self._J_to_I6).reshape(B, n, 6, 6)
 
     @staticmethod
-    def _body_forces(S, I6, qd, qdd, a0, crm_map):
+    def _body_forces(S, I6, qd, qdd, a0, crm_map) -> "_RNEAPass":
         """The RNEA's forward pass (Featherstone Table 5.1) in reference coordinates:
-        ``S (B, n, 6)``, ``I6 (B, n, 6, 6)``, ``qd, qdd (B, n)`` -> the net spatial forces
-        ``f (B, n, 6)`` of the bodies, ``V_k = sum_{j<=k} S_j qd_j``,
-        ``A_k = a_0 + sum_{j<=k} (S_j qdd_j + V_j x S_j qd_j)``, ``f_k = I_k A_k + V_k x* I_k V_k``
-        (``qdd=None``: 0; ``a0=None``: no gravity)."""
+        ``S (B, n, 6)``, ``I6 (B, n, 6, 6)``, ``qd, qdd (B, n)`` -> :class:`_RNEAPass` with the
+        body velocities ``V_k = sum_{j<=k} S_j qd_j``, ``crm(V_k)``, ``c_k = V_k x S_k qd_k``,
+        accelerations ``A_k = a_0 + sum_{j<=k} (S_j qdd_j + c_j)``, ``I_k V_k`` and the net
+        spatial forces ``f_k = I_k A_k + V_k x* I_k V_k`` (``qdd=None``: 0; ``a0=None``: no
+        gravity)."""
         # matrix-vector products as bmm on (B n, 6, 6) @ (B n, 6, 1): fewest ops at batch 1 and
         # faster than broadcast multiply + sum at large batch (torch 2.x CPU)
         B, n = qd.shape
         sq = S * qd.unsqueeze(-1)
         V = sq.cumsum(-2).reshape(B * n, 6, 1)
         Cm = torch.mm(V.reshape(B * n, 6), crm_map).reshape(B * n, 6, 6)      # crm(V_k)
-        acc = torch.bmm(Cm, sq.reshape(B * n, 6, 1)).reshape(B, n, 6)         # V_k x_m S_k qd_k
-        if qdd is not None:
-            acc = acc + S * qdd.unsqueeze(-1)
-        A = acc.cumsum(-2)
+        c = torch.bmm(Cm, sq.reshape(B * n, 6, 1)).reshape(B, n, 6)           # V_k x_m S_k qd_k
+        A = (c if qdd is None else c + S * qdd.unsqueeze(-1)).cumsum(-2)
         if a0 is not None:
             A = A + a0
         I6 = I6.reshape(B * n, 6, 6)
         IV = torch.bmm(I6, V)
         # V x* (I V) = -crm(V)^T (I V)
         f = torch.bmm(I6, A.reshape(B * n, 6, 1)) - torch.bmm(Cm.transpose(1, 2), IV)
-        return f.reshape(B, n, 6)
+        return _RNEAPass(V.reshape(B, n, 6), Cm.reshape(B, n, 6, 6), c, A, IV.reshape(B, n, 6), f.reshape(B, n, 6))
 
     @staticmethod
     def _rnea_core(S, I6, qd, qdd, a0, crm_map):
         """RNEA in reference coordinates: (B, n) -> (B, n) ``M qdd + C qd (+ G when a0 is
         given)``, ``tau_k = S_k . sum_{j>=k} f_j`` with the body forces of :meth:`_body_forces`."""
-        F = Arm._body_forces(S, I6, qd, qdd, a0, crm_map).flip(-2).cumsum(-2).flip(-2)
+        F = Arm._body_forces(S, I6, qd, qdd, a0, crm_map).f.flip(-2).cumsum(-2).flip(-2)
         return (S * F).sum(-1)
 
     def _crba_core(self, T, z, o, c, consts):
@@ -718,6 +729,23 @@ class Arm(nn.Module):
         Y = torch.einsum("nid,nkpd->nikp", S, f) * self._tril.reshape(1, n, n, 1).transpose(1, 2)
         return Y.reshape(*shape, n, n, 10)
 
+    def _dynamics_with(self, theta, q, qd):
+        """One kinematic pass for :meth:`dynamics_with` and :meth:`forward_dynamics_with`:
+        checked ``theta``, flat ``q, qd (N, n)`` -> ``S``, ``I6``, the :class:`_RNEAPass` at
+        ``qdd = 0``, ``M (N, n, n)`` and the bias ``(N, n)``."""
+        n = self.n_dof
+        T, S = self._fast_geometry(q)
+        N = T.shape[0]
+        I6 = self._spatial_inertias(T, self._pseudo_inertias(theta))                      # (N, n, 6, 6)
+        a0 = torch.cat([self.gravity.new_zeros(3), -self.gravity])
+        rnea = self._body_forces(S, I6, qd, None, a0, self._crm_map)
+        P = S.transpose(1, 2).unsqueeze(1) * self._tril.reshape(n, 1, n)                  # (N, k, 6, i)
+        IP = torch.bmm(I6.reshape(N * n, 6, 6), P.reshape(N * n, 6, n))                   # (N k, 6, i)
+        Pt = P.reshape(N, 6 * n, n).transpose(1, 2)                                        # (N, i, 6 k)
+        M = torch.bmm(Pt, IP.reshape(N, 6 * n, n))
+        bias = torch.bmm(Pt, rnea.f.reshape(N, 6 * n, 1)).squeeze(-1)
+        return S, I6, rnea, M, bias
+
     def dynamics_with(self, theta: torch.Tensor, q, qd):
         """``M(q)`` (..., n, n) and ``C(q, qd) qd + G(q)`` (..., n) of this arm's kinematic tree
         with the inertial parameters ``theta (n, 10)`` in place of its own (no damping).
@@ -738,17 +766,90 @@ class Arm(nn.Module):
         theta = self._check_theta(theta)
         q, qd = self._broadcast(q=q, qd=qd)
         n, shape = self.n_dof, q.shape[:-1]
-        T, S = self._fast_geometry(q.reshape(-1, n))
-        N = T.shape[0]
-        I6 = self._spatial_inertias(T, self._pseudo_inertias(theta))                      # (N, n, 6, 6)
-        a0 = torch.cat([self.gravity.new_zeros(3), -self.gravity])
-        f = self._body_forces(S, I6, qd.reshape(-1, n), None, a0, self._crm_map)          # (N, n, 6)
-        P = S.transpose(1, 2).unsqueeze(1) * self._tril.reshape(n, 1, n)                  # (N, k, 6, i)
-        IP = torch.bmm(I6.reshape(N * n, 6, 6), P.reshape(N * n, 6, n))                   # (N k, 6, i)
-        Pt = P.reshape(N, 6 * n, n).transpose(1, 2)                                        # (N, i, 6 k)
-        M = torch.bmm(Pt, IP.reshape(N, 6 * n, n))
-        bias = torch.bmm(Pt, f.reshape(N, 6 * n, 1))
+        *_, M, bias = self._dynamics_with(theta, q.reshape(-1, n), qd.reshape(-1, n))
         return M.reshape(*shape, n, n), bias.reshape(*shape, n)
+
+    def forward_dynamics_with(self, theta: torch.Tensor, damping: torch.Tensor, q, qd, tau,
+                              armature: float = 0.0, jacobian: bool = False):
+        """Forward dynamics of this arm's kinematic tree with the inertial parameters
+        ``theta (n, 10)`` and viscous damping ``damping (n,)`` in place of its own:
+
+            qdd = (M(q) + armature 1)^-1 (tau - C(q, qd) qd - G(q) - damping qd)
+
+        (:meth:`dynamics_with`, then an LU solve: ``theta`` need not be physical), (..., n) x3 ->
+        (..., n); differentiable in every input. With ``jacobian=True`` also the derivatives
+        ``d qdd / d(tau, q, qd)`` (..., n, 3n), analytically from the same kinematic pass:
+
+            (M + armature 1)^-1 [1, -d ID / d q, -(d ID / d qd + diag(damping))]
+
+        with ``ID(q, qd, qdd) = M(q) qdd + C(q, qd) qd + G(q)`` at the solution
+        (:meth:`_inverse_dynamics_derivatives`), themselves differentiable.
+        """
+        theta = self._check_theta(theta)
+        q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
+        n, shape = self.n_dof, q.shape[:-1]
+        q2, qd2 = q.reshape(-1, n), qd.reshape(-1, n)
+        S, I6, rnea, M, bias = self._dynamics_with(theta, q2, qd2)
+        if armature:
+            M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
+        qdd = torch.linalg.solve(M, tau.reshape(-1, n) - bias - damping * qd2)
+        if not jacobian:
+            return qdd.reshape(*shape, n)
+        d_q, d_qd = self._inverse_dynamics_derivatives(S, I6, rnea, qd2, qdd)
+        eye = torch.eye(n, dtype=M.dtype, device=M.device)
+        J = torch.linalg.solve(M, torch.cat([eye.expand_as(M), -d_q, -(d_qd + torch.diag(damping))], -1))
+        return qdd.reshape(*shape, n), J.reshape(*shape, n, 3 * n)
+
+    def _inverse_dynamics_derivatives(self, S, I6, rnea: "_RNEAPass", qd, qdd):
+        """``d ID / d q`` and ``d ID / d qd`` (N, i, m) of ``ID = M(q) qdd + C(q, qd) qd + G(q)``
+        from the RNEA pass at ``qdd = 0`` (:class:`_RNEAPass`), in reference coordinates.
+
+        Joint ``m`` moves the bodies ``k >= m`` rigidly along ``S_m``, so (Lie derivatives)
+        ``d S_j = S_m x S_j``, ``d I_k = S_m x* I_k - I_k S_m x``, and, with ``V^p_m = V_m - S_m qd_m``
+        and ``A^p_m`` the parent's velocity and acceleration,
+
+            d V_k / d q_m = S_m x (V_k - V^p_m),    d V_k / d qd_m = S_m
+            d A_k / d q_m = S_m x (A_k - A^p_m) - (S_m x V^p_m) x (V_k - V^p_m)
+            d A_k / d qd_m = S_m x (V_k - 2 V^p_m)
+
+        (``k >= m``, else 0), ``d f_k = d I_k A_k + I_k d A_k + d V_k x* I_k V_k + V_k x* (d I_k V_k + I_k d V_k)``
+        and ``d tau_i = [i >= m] (S_m x S_i) . F_i + sum_{k >= i} S_i . d f_k`` (``F_i = sum_{k >= i} f_k``).
+        """
+        N, n = qd.shape
+        crm = lambda x: (x @ self._crm_map).unflatten(-1, (6, 6))                         # noqa: E731
+        mv = lambda m, v: (m * v.unsqueeze(-2)).sum(-1)              # m v, broadcast   # noqa: E731
+        mtv = lambda m, v: (m * v.unsqueeze(-1)).sum(-2)             # m^T v            # noqa: E731
+        Sqdd = (S * qdd.unsqueeze(-1)).cumsum(-2)
+        A = rnea.A + Sqdd                                                                   # (N, k, 6)
+        f = rnea.f + mv(I6, Sqdd)
+        F = f.flip(-2).cumsum(-2).flip(-2)
+        Vp = rnea.V - S * qd.unsqueeze(-1)                                                  # (N, m, 6)
+        Ap = A - S * qdd.unsqueeze(-1) - rnea.c
+        CS = crm(S)                                                                         # (N, m, 6, 6)
+        CSm = CS.unsqueeze(2)                                                               # (N, m, 1, 6, 6)
+        # fields of (joint m, body k): (N, m, k, 6); the bodies' own terms broadcast over m
+        Ik, CV, IV, V = I6.unsqueeze(1), rnea.CV.unsqueeze(1), rnea.IV.unsqueeze(1), rnea.V.unsqueeze(1)
+        dV = V - Vp.unsqueeze(2)
+        dV_q = mv(CSm, dV)
+        dA_q = mv(CSm, A.unsqueeze(1) - Ap.unsqueeze(2)) - mv(crm(mv(CS, Vp)).unsqueeze(2), dV)
+        dV_qd = S.unsqueeze(2).expand_as(dV)
+        dA_qd = mv(CSm, V - 2 * Vp.unsqueeze(2))
+
+        def d_inertia(w):                       # d I_k w along joint m
+            return -mtv(CSm, mv(Ik, w)) - mv(Ik, mv(CSm, w))
+
+        def d_force(dI_A, dI_V, dV_, dA_):       # d f_k
+            return dI_A + mv(Ik, dA_) - mtv(crm(dV_), IV) - mtv(CV, dI_V + mv(Ik, dV_))
+
+        df = torch.cat([d_force(d_inertia(A.unsqueeze(1)), d_inertia(V), dV_q, dA_q),
+                        d_force(0.0, 0.0, dV_qd, dA_qd)], 1)                               # (N, 2m, k, 6)
+        # sum over the bodies k >= i, m of S_i . d f_k: (N, 2m, k, i) masked, summed over k
+        D = (torch.bmm(df.reshape(N, 2 * n * n, 6), S.transpose(1, 2)).reshape(N, 2, n, n, n)
+             * self._mask_mki).sum(3)                                                       # (N, 2, m, i)
+        # the axis S_i (i >= m) moves with q_m: (S_m x S_i) . F_i
+        SxS = torch.bmm(CS.reshape(N, 6 * n, 6), S.transpose(1, 2)).reshape(N, n, 6, n)    # (N, m, 6, i)
+        E = (SxS * F.transpose(1, 2).unsqueeze(1)).sum(2) * self._tril.reshape(n, n).T     # (N, m, i)
+        return (D[:, 0] + E).transpose(1, 2), D[:, 1].transpose(1, 2)
 
     def kinetic_energy(self, q, qd) -> torch.Tensor:
         """``T = 1/2 sum_k V_k^T I_k V_k`` (= ``1/2 qd^T M qd``): (..., n) x2 -> (...,)."""
