@@ -819,30 +819,25 @@ class Arm(nn.Module):
         crm = lambda x: (x @ self._crm_map).unflatten(-1, (6, 6))                         # noqa: E731
         mv = lambda m, v: (m * v.unsqueeze(-2)).sum(-1)              # m v, broadcast   # noqa: E731
         mtv = lambda m, v: (m * v.unsqueeze(-1)).sum(-2)             # m^T v            # noqa: E731
-        Sqdd = (S * qdd.unsqueeze(-1)).cumsum(-2)
-        A = rnea.A + Sqdd                                                                   # (N, k, 6)
-        f = rnea.f + mv(I6, Sqdd)
-        F = f.flip(-2).cumsum(-2).flip(-2)
+        A = rnea.A + (S * qdd.unsqueeze(-1)).cumsum(-2)                                    # (N, k, 6)
+        IA = mv(I6, A)
+        F = (IA - mtv(rnea.CV, rnea.IV)).flip(-2).cumsum(-2).flip(-2)                      # f_k = I A + V x* I V
         Vp = rnea.V - S * qd.unsqueeze(-1)                                                  # (N, m, 6)
         Ap = A - S * qdd.unsqueeze(-1) - rnea.c
         CS = crm(S)                                                                         # (N, m, 6, 6)
-        CSm = CS.unsqueeze(2)                                                               # (N, m, 1, 6, 6)
+        w = mv(CS, Vp)                                                                      # S_m x V^p_m
         # fields of (joint m, body k): (N, m, k, 6); the bodies' own terms broadcast over m
-        Ik, CV, IV, V = I6.unsqueeze(1), rnea.CV.unsqueeze(1), rnea.IV.unsqueeze(1), rnea.V.unsqueeze(1)
-        dV = V - Vp.unsqueeze(2)
+        CSm, V, CV, IV = CS.unsqueeze(2), rnea.V.unsqueeze(1), rnea.CV.unsqueeze(1), rnea.IV.unsqueeze(1)
+        dV = V - Vp.unsqueeze(2)                                                            # V_k - V^p_m
         dV_q = mv(CSm, dV)
-        dA_q = mv(CSm, A.unsqueeze(1) - Ap.unsqueeze(2)) - mv(crm(mv(CS, Vp)).unsqueeze(2), dV)
-        dV_qd = S.unsqueeze(2).expand_as(dV)
-        dA_qd = mv(CSm, V - 2 * Vp.unsqueeze(2))
-
-        def d_inertia(w):                       # d I_k w along joint m
-            return -mtv(CSm, mv(Ik, w)) - mv(Ik, mv(CSm, w))
-
-        def d_force(dI_A, dI_V, dV_, dA_):       # d f_k
-            return dI_A + mv(Ik, dA_) - mtv(crm(dV_), IV) - mtv(CV, dI_V + mv(Ik, dV_))
-
-        df = torch.cat([d_force(d_inertia(A.unsqueeze(1)), d_inertia(V), dV_q, dA_q),
-                        d_force(0.0, 0.0, dV_qd, dA_qd)], 1)                               # (N, 2m, k, 6)
+        sIA, sIV = -mtv(CSm, IA.unsqueeze(1)), -mtv(CSm, IV)                                # S_m x* I_k (A_k, V_k)
+        # I_k applied to: S_m x A^p_m + w_m x dV (= S_m x A_k - d A_k / d q_m), w_m, d A_k / d qd_m, S_m
+        fields = torch.stack(torch.broadcast_tensors(
+            mv(CS, Ap).unsqueeze(2) + mv(crm(w).unsqueeze(2), dV), w.unsqueeze(2),
+            mv(CSm, V - 2 * Vp.unsqueeze(2)), S.unsqueeze(2)), 1)                           # (N, 4, m, k, 6)
+        Iz, Iw, IdA, IS = mv(I6[:, None, None], fields).unbind(1)
+        df = torch.cat([sIA - Iz - mtv(crm(dV_q), IV) - mtv(CV, sIV - Iw),                  # d f_k / d q_m
+                        IdA + sIV - mtv(CV, IS)], 1)                                        # d f_k / d qd_m
         # sum over the bodies k >= i, m of S_i . d f_k: (N, 2m, k, i) masked, summed over k
         D = (torch.bmm(df.reshape(N, 2 * n * n, 6), S.transpose(1, 2)).reshape(N, 2, n, n, n)
              * self._mask_mki).sum(3)                                                       # (N, 2, m, i)
