@@ -30,7 +30,12 @@ do not excite (combinations that no motion of the chain can reveal leave
 Prediction (paper Eq. 22 with the estimate):
 ``qdd = (M_phi(q) + armature I)^-1 (a - C_phi(q, qd) qd - G_phi(q) - beta qd)``, ``x = cat([a, q, qd])
 (..., 3n) -> (..., n)``, smooth in ``x`` to any order (LU solve: the estimate's ``M`` need not
-be positive definite before the data excite every direction).
+be positive definite before the data excite every direction). Its input Jacobian, which the agent
+asks for every step, is analytic (:meth:`torch_aif.robot.Arm.forward_dynamics_with`,
+``jacobian=True``: ``M^-1 [1, -dID/dq, -(dID/dqd + diag beta)]`` from the RNEA's derivatives),
+and autograd uses it (:class:`_KnownJacobian`) instead of pulling each output back through the
+dynamics' graph: forward + Jacobian at batch 1 ~0.4x the time of plain autograd
+(``bench/bench_inertial_stream.py``).
 
 ``forget_samples`` (a change of the body, detected by the change detector) makes the current
 estimate the prior mean and scales ``A`` and ``b`` by ``forget_factor`` (default 0): the new
