@@ -70,43 +70,45 @@ def _f64(t: torch.Tensor) -> torch.Tensor:
 
 
 class _KnownJacobian(torch.autograd.Function):
-    """``y = value(x)`` whose derivative ``J = dy/dx (N, m, k)`` is given by ``jacobian(x)``
-    (analytically): the gradient is ``g -> g J`` and the forward-mode tangent ``J t``, instead of
-    a pass back through ``value``'s graph per output (what the input Jacobian costs at batch 1).
-    ``J`` is computed at the first backward; without a graph of the gradient (plain
+    """``y = value(x, c)`` whose derivative ``J = dy/dx (N, m, k)`` is ``jacobian(x, c)``
+    (analytically; ``c``: constants such as the estimate, saved and version-checked like any
+    input autograd keeps): the gradient is ``g -> g J`` and the forward-mode tangent ``J t``,
+    instead of a pass back through ``value``'s graph per output (what the input Jacobian costs at
+    batch 1). ``J`` is computed at the first backward; without a graph of the gradient (plain
     ``backward``) it is kept for the next ones (``torch.autograd.functional.jacobian`` runs one
     per output), with one (``create_graph``, ``torch.func`` transforms) it is recomputed
-    differentiably, so higher derivatives come from autograd through ``jacobian``. The vmap rule
-    is generated (``torch.func.vmap`` over the VJP, as ``model_jacobian`` does)."""
+    differentiably, so higher derivatives come from autograd through ``jacobian``. No gradient
+    for ``c``. The vmap rule is generated (``torch.func.vmap`` over the VJP, as
+    ``model_jacobian`` does)."""
 
     generate_vmap_rule = True
 
     @staticmethod
-    def forward(x, value, jacobian):
-        return value(x).clone()
+    def forward(x, c, value, jacobian):
+        return value(x, c).clone()          # a fresh tensor (forward AD refuses a view here)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        x, _, ctx.jacobian = inputs
+        x, c, _, ctx.jacobian = inputs
         ctx.kept = None
-        ctx.save_for_backward(x)
-        ctx.save_for_forward(x)
+        ctx.save_for_backward(x, c)
+        ctx.save_for_forward(x, c)
 
     @staticmethod
     def backward(ctx, g):
-        (x,) = ctx.saved_tensors
+        x, c = ctx.saved_tensors
         if torch.is_grad_enabled():
-            J = ctx.jacobian(x)
+            J = ctx.jacobian(x, c)
         else:
             if ctx.kept is None:
-                ctx.kept = ctx.jacobian(x)
+                ctx.kept = ctx.jacobian(x, c)
             J = ctx.kept
-        return (g.unsqueeze(-2) @ J).squeeze(-2), None, None
+        return (g.unsqueeze(-2) @ J).squeeze(-2), None, None, None
 
     @staticmethod
-    def jvp(ctx, t, _, __):
-        (x,) = ctx.saved_tensors
-        return (ctx.jacobian(x) * t.unsqueeze(-2)).sum(-1)
+    def jvp(ctx, t, *_):
+        x, c = ctx.saved_tensors
+        return (ctx.jacobian(x, c) * t.unsqueeze(-2)).sum(-1)
 
 
 class InertialPredictor(KinematicPredictor):
@@ -173,20 +175,20 @@ class InertialPredictor(KinematicPredictor):
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() and x.requires_grad:     # autograd may ask for dqdd/dx
-            return _KnownJacobian.apply(x, self._qdd, self._qdd_jacobian)
-        return self._qdd(x)
+            return _KnownJacobian.apply(x, self.phi, self._qdd, self._qdd_jacobian)
+        return self._qdd(x, self.phi)
 
-    def _qdd(self, x: torch.Tensor, jacobian: bool = False):
+    def _qdd(self, x: torch.Tensor, phi: torch.Tensor, jacobian: bool = False):
         """``x (N, 3n) -> qdd (N, n)`` (and, with ``jacobian``, ``d qdd / dx (N, n, 3n)``) by
-        :meth:`torch_aif.robot.Arm.forward_dynamics_with` at the current estimate."""
+        :meth:`torch_aif.robot.Arm.forward_dynamics_with` with the estimate ``phi``."""
         n = self.n
         a, q, qd = x.split(n, -1)
-        phi = self.phi.to(x.dtype)
+        phi = phi.to(x.dtype)
         return self.kinematics.forward_dynamics_with(phi[:10 * n].reshape(n, 10), phi[10 * n:], q, qd, a,
                                                      armature=self.armature, jacobian=jacobian)
 
-    def _qdd_jacobian(self, x: torch.Tensor) -> torch.Tensor:
-        return self._qdd(x, jacobian=True)[1]
+    def _qdd_jacobian(self, x: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        return self._qdd(x, phi, jacobian=True)[1]
 
     # ------------------------------------------------------------------ update
     def _regressor(self, q, qd, qdd) -> torch.Tensor:
