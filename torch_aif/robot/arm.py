@@ -786,6 +786,7 @@ class Arm(nn.Module):
         (:meth:`_inverse_dynamics_derivatives`), themselves differentiable.
         """
         theta = self._check_theta(theta)
+        damping = damping.to(dtype=self.dtype, device=self.device)
         q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
         n, shape = self.n_dof, q.shape[:-1]
         q2, qd2 = q.reshape(-1, n), qd.reshape(-1, n)
