@@ -30,7 +30,12 @@ do not excite (combinations that no motion of the chain can reveal leave
 Prediction (paper Eq. 22 with the estimate):
 ``qdd = (M_phi(q) + armature I)^-1 (a - C_phi(q, qd) qd - G_phi(q) - beta qd)``, ``x = cat([a, q, qd])
 (..., 3n) -> (..., n)``, smooth in ``x`` to any order (LU solve: the estimate's ``M`` need not
-be positive definite before the data excite every direction).
+be positive definite before the data excite every direction). Its input Jacobian, which the agent
+asks for every step, is analytic (:meth:`torch_aif.robot.Arm.forward_dynamics_with`,
+``jacobian=True``: ``M^-1 [1, -dID/dq, -(dID/dqd + diag beta)]`` from the RNEA's derivatives),
+and autograd uses it (:class:`_KnownJacobian`) instead of pulling each output back through the
+dynamics' graph: forward + Jacobian at batch 1 ~0.4x the time of plain autograd
+(``bench/bench_inertial_stream.py``).
 
 ``forget_samples`` (a change of the body, detected by the change detector) makes the current
 estimate the prior mean and scales ``A`` and ``b`` by ``forget_factor`` (default 0): the new
@@ -62,6 +67,48 @@ from .kinematic import KinematicPredictor
 
 def _f64(t: torch.Tensor) -> torch.Tensor:
     return t.to(torch.float64)
+
+
+class _KnownJacobian(torch.autograd.Function):
+    """``y = value(x, c)`` whose derivative ``J = dy/dx (N, m, k)`` is ``jacobian(x, c)``
+    (analytically; ``c``: constants such as the estimate, saved and version-checked like any
+    input autograd keeps): the gradient is ``g -> g J`` and the forward-mode tangent ``J t``,
+    instead of a pass back through ``value``'s graph per output (what the input Jacobian costs at
+    batch 1). ``J`` is computed at the first backward; without a graph of the gradient (plain
+    ``backward``) it is kept for the next ones (``torch.autograd.functional.jacobian`` runs one
+    per output), with one (``create_graph``, ``torch.func`` transforms) it is recomputed
+    differentiably, so higher derivatives come from autograd through ``jacobian``. No gradient
+    for ``c``. The vmap rule is generated (``torch.func.vmap`` over the VJP, as
+    ``model_jacobian`` does)."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(x, c, value, jacobian):
+        return value(x, c).clone()          # a fresh tensor (forward AD refuses a view here)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        x, c, _, ctx.jacobian = inputs
+        ctx.kept = None
+        ctx.save_for_backward(x, c)
+        ctx.save_for_forward(x, c)
+
+    @staticmethod
+    def backward(ctx, g):
+        x, c = ctx.saved_tensors
+        if torch.is_grad_enabled():
+            J = ctx.jacobian(x, c)
+        else:
+            if ctx.kept is None:
+                ctx.kept = ctx.jacobian(x, c)
+            J = ctx.kept
+        return (g.unsqueeze(-2) @ J).squeeze(-2), None, None, None
+
+    @staticmethod
+    def jvp(ctx, t, *_):
+        x, c = ctx.saved_tensors
+        return (ctx.jacobian(x, c) * t.unsqueeze(-2)).sum(-1)
 
 
 class InertialPredictor(KinematicPredictor):
@@ -127,14 +174,21 @@ class InertialPredictor(KinematicPredictor):
 
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() and x.requires_grad:     # autograd may ask for dqdd/dx
+            return _KnownJacobian.apply(x, self.phi, self._qdd, self._qdd_jacobian)
+        return self._qdd(x, self.phi)
+
+    def _qdd(self, x: torch.Tensor, phi: torch.Tensor, jacobian: bool = False):
+        """``x (N, 3n) -> qdd (N, n)`` (and, with ``jacobian``, ``d qdd / dx (N, n, 3n)``) by
+        :meth:`torch_aif.robot.Arm.forward_dynamics_with` with the estimate ``phi``."""
         n = self.n
-        a, q, qd = x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
-        phi = self.phi.to(x.dtype)
-        theta, beta = phi[:10 * n].reshape(n, 10), phi[10 * n:]
-        M, bias = self.kinematics.dynamics_with(theta, q, qd)
-        if self.armature:
-            M = M + self.armature * torch.eye(n, dtype=M.dtype, device=M.device)
-        return torch.linalg.solve(M, (a - bias - beta * qd).unsqueeze(-1)).squeeze(-1)
+        a, q, qd = x.split(n, -1)
+        phi = phi.to(x.dtype)
+        return self.kinematics.forward_dynamics_with(phi[:10 * n].reshape(n, 10), phi[10 * n:], q, qd, a,
+                                                     armature=self.armature, jacobian=jacobian)
+
+    def _qdd_jacobian(self, x: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        return self._qdd(x, phi, jacobian=True)[1]
 
     # ------------------------------------------------------------------ update
     def _regressor(self, q, qd, qdd) -> torch.Tensor:

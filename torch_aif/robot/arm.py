@@ -26,6 +26,7 @@ CONVENTIONS
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -95,11 +96,35 @@ def _np_inertia6(J):
     return out
 
 
-# Linear maps (built once, exact in float64) that turn a 6-vector into crm(V) and a flattened
-# pseudo-inertia into a spatial inertia with one matmul each: far fewer torch ops than assembling
-# skew blocks with stack/cat, which is what costs at small batch.
+def _np_pseudo_inertia(theta):
+    """``theta = (m, m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz)`` (10,) -> the pseudo-inertia (4, 4)
+    ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]`` (linear in ``theta``)."""
+    m, h, (xx, xy, xz, yy, yz, zz) = theta[0], theta[1:4], theta[4:]
+    I = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    out = np.zeros((4, 4))
+    out[:3, :3] = 0.5 * np.trace(I) * np.eye(3) - I
+    out[:3, 3] = out[3, :3] = h
+    out[3, 3] = m
+    return out
+
+
+# Linear maps (built once, exact in float64) that turn a 6-vector into crm(V), a flattened
+# pseudo-inertia into a spatial inertia and the 10 inertial parameters into a pseudo-inertia with
+# one matmul each: far fewer torch ops than assembling skew blocks with stack/cat, which is what
+# costs at small batch.
 _CRM_MAP = np.stack([_np_crm(e).reshape(36) for e in np.eye(6)])                   # (6, 36)
 _J_TO_I6_MAP = np.stack([_np_inertia6(e.reshape(4, 4)).reshape(36) for e in np.eye(16)])  # (16, 36)
+_THETA_TO_J_MAP = np.stack([_np_pseudo_inertia(e).reshape(16) for e in np.eye(10)])        # (10, 16)
+
+
+class _RNEAPass(NamedTuple):
+    """The RNEA's forward pass in reference coordinates (:meth:`Arm._body_forces`), per body ``k``."""
+    V: torch.Tensor      # (B, n, 6) spatial velocity
+    CV: torch.Tensor     # (B, n, 6, 6) crm(V)
+    c: torch.Tensor      # (B, n, 6) V_k x S_k qd_k
+    A: torch.Tensor      # (B, n, 6) spatial acceleration (gravity as a base acceleration)
+    IV: torch.Tensor     # (B, n, 6) I_k V_k
+    f: torch.Tensor      # (B, n, 6) net spatial force
 
 
 class Arm(nn.Module):
@@ -436,11 +461,13 @@ class Arm(nn.Module):
         cbuf("_feat_phase", [0.0, math.pi / 2, math.pi / 2])
         cbuf("_zo_sel", zo_sel)                                   # (n, 16, 6)
         cbuf("_tril", np.tril(np.ones((n, n)))[:, :, None])       # (n, n, 1): body k >= joint i
+        cbuf("_mask_mki", np.tril(np.ones((n, n))).T[:, :, None] * np.tril(np.ones((n, n)))[None])  # [k >= m, i]
         cbuf("_rev", rev.astype(np.float64)[:, None])             # (n, 1)
         cbuf("_pris", (~rev).astype(np.float64)[:, None])
         cbuf("_ref_to_world", shift)                              # (4, 4) reference frame -> world
         cbuf("_crm_map", _CRM_MAP)                                # (6, 36)
         cbuf("_J_to_I6", _J_TO_I6_MAP)                            # (16, 36)
+        cbuf("_theta_to_J", _THETA_TO_J_MAP)                      # (10, 16)
         self.register_buffer("_triu", torch.ones(n, n, dtype=torch.bool, device=self.gravity.device).triu(),
                              persistent=False)
         self._consts_cache = None
@@ -522,28 +549,34 @@ class Arm(nn.Module):
         return torch.mm(Jw.reshape(B * n, 16), self._J_to_I6).reshape(B, n, 6, 6)
 
     @staticmethod
-    def _rnea_core(S, I6, qd, qdd, a0, crm_map):
-        """RNEA (Featherstone Table 5.1) in reference coordinates: (B, n) -> (B, n)
-        ``M qdd + C qd (+ G when a0 is given)``. ``V_k = sum_{j<=k} S_j qd_j``,
-        ``A_k = a_0 + sum_{j<=k} (S_j qdd_j + V_j x S_j qd_j)``, ``f_k = I_k A_k + V_k x* I_k V_k``,
-        ``tau_k = S_k . sum_{j>=k} f_j``."""
+    def _body_forces(S, I6, qd, qdd, a0, crm_map) -> "_RNEAPass":
+        """The RNEA's forward pass (Featherstone Table 5.1) in reference coordinates:
+        ``S (B, n, 6)``, ``I6 (B, n, 6, 6)``, ``qd, qdd (B, n)`` -> :class:`_RNEAPass` with the
+        body velocities ``V_k = sum_{j<=k} S_j qd_j``, ``crm(V_k)``, ``c_k = V_k x S_k qd_k``,
+        accelerations ``A_k = a_0 + sum_{j<=k} (S_j qdd_j + c_j)``, ``I_k V_k`` and the net
+        spatial forces ``f_k = I_k A_k + V_k x* I_k V_k`` (``qdd=None``: 0; ``a0=None``: no
+        gravity)."""
         # matrix-vector products as bmm on (B n, 6, 6) @ (B n, 6, 1): fewest ops at batch 1 and
         # faster than broadcast multiply + sum at large batch (torch 2.x CPU)
         B, n = qd.shape
         sq = S * qd.unsqueeze(-1)
         V = sq.cumsum(-2).reshape(B * n, 6, 1)
         Cm = torch.mm(V.reshape(B * n, 6), crm_map).reshape(B * n, 6, 6)      # crm(V_k)
-        acc = torch.bmm(Cm, sq.reshape(B * n, 6, 1)).reshape(B, n, 6)         # V_k x_m S_k qd_k
-        if qdd is not None:
-            acc = acc + S * qdd.unsqueeze(-1)
-        A = acc.cumsum(-2)
+        c = torch.bmm(Cm, sq.reshape(B * n, 6, 1)).reshape(B, n, 6)           # V_k x_m S_k qd_k
+        A = (c if qdd is None else c + S * qdd.unsqueeze(-1)).cumsum(-2)
         if a0 is not None:
             A = A + a0
         I6 = I6.reshape(B * n, 6, 6)
         IV = torch.bmm(I6, V)
         # V x* (I V) = -crm(V)^T (I V)
         f = torch.bmm(I6, A.reshape(B * n, 6, 1)) - torch.bmm(Cm.transpose(1, 2), IV)
-        F = f.reshape(B, n, 6).flip(-2).cumsum(-2).flip(-2)
+        return _RNEAPass(V.reshape(B, n, 6), Cm.reshape(B, n, 6, 6), c, A, IV.reshape(B, n, 6), f.reshape(B, n, 6))
+
+    @staticmethod
+    def _rnea_core(S, I6, qd, qdd, a0, crm_map):
+        """RNEA in reference coordinates: (B, n) -> (B, n) ``M qdd + C qd (+ G when a0 is
+        given)``, ``tau_k = S_k . sum_{j>=k} f_j`` with the body forces of :meth:`_body_forces`."""
+        F = Arm._body_forces(S, I6, qd, qdd, a0, crm_map).f.flip(-2).cumsum(-2).flip(-2)
         return (S * F).sum(-1)
 
     def _crba_core(self, T, z, o, c, consts):
@@ -655,16 +688,9 @@ class Arm(nn.Module):
         return torch.cat([self.body_mass[:, None], self.body_first_moment, I[:, iu[:, 0], iu[:, 1]]], -1)
 
     def _pseudo_inertias(self, theta: torch.Tensor) -> torch.Tensor:
-        """``theta (..., n, 10) -> J (..., n, 4, 4)``, ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]``."""
-        m, h, i6 = theta[..., 0], theta[..., 1:4], theta[..., 4:]
-        xx, xy, xz, yy, yz, zz = i6.unbind(-1)
-        I = torch.stack([torch.stack([xx, xy, xz], -1), torch.stack([xy, yy, yz], -1),
-                         torch.stack([xz, yz, zz], -1)], -2)
-        eye = torch.eye(3, dtype=theta.dtype, device=theta.device)
-        Sig = 0.5 * (xx + yy + zz)[..., None, None] * eye - I
-        top = torch.cat([Sig, h.unsqueeze(-1)], -1)
-        bottom = torch.cat([h, m.unsqueeze(-1)], -1).unsqueeze(-2)
-        return torch.cat([top, bottom], -2)
+        """``theta (..., n, 10) -> J (..., n, 4, 4)``, ``J = [[tr(I_o)/2 1 - I_o, m c], [m c^T, m]]``
+        (one product with a constant map: ``J`` is linear in ``theta``)."""
+        return torch.matmul(theta, self._theta_to_J).reshape(*theta.shape[:-1], 4, 4)
 
     def _check_theta(self, theta: torch.Tensor) -> torch.Tensor:
         if not torch.is_tensor(theta) or theta.shape != (self.n_dof, 10):
@@ -687,7 +713,7 @@ class Arm(nn.Module):
         n, shape = self.n_dof, q.shape[:-1]
         T, S = self._fast_geometry(q.reshape(-1, n))
         N = T.shape[0]
-        basis = self._pseudo_inertias(torch.eye(10, dtype=q.dtype, device=q.device))      # (10, 4, 4)
+        basis = self._theta_to_J.reshape(10, 4, 4)                                       # J of each unit parameter
         T3 = T.reshape(N * n, 1, 4, 4)
         Jw = torch.matmul(torch.matmul(T3, basis), T3.transpose(-1, -2))                 # (N n, 10, 4, 4)
         I6 = torch.mm(Jw.reshape(-1, 16), self._J_to_I6).reshape(N, n, 10, 6, 6)
@@ -703,29 +729,123 @@ class Arm(nn.Module):
         Y = torch.einsum("nid,nkpd->nikp", S, f) * self._tril.reshape(1, n, n, 1).transpose(1, 2)
         return Y.reshape(*shape, n, n, 10)
 
+    def _dynamics_with(self, theta, q, qd):
+        """One kinematic pass for :meth:`dynamics_with` and :meth:`forward_dynamics_with`:
+        checked ``theta``, flat ``q, qd (N, n)`` -> ``S``, ``I6``, the :class:`_RNEAPass` at
+        ``qdd = 0``, ``M (N, n, n)`` and the bias ``(N, n)``."""
+        n = self.n_dof
+        T, S = self._fast_geometry(q)
+        N = T.shape[0]
+        I6 = self._spatial_inertias(T, self._pseudo_inertias(theta))                      # (N, n, 6, 6)
+        a0 = torch.cat([self.gravity.new_zeros(3), -self.gravity])
+        rnea = self._body_forces(S, I6, qd, None, a0, self._crm_map)
+        P = S.transpose(1, 2).unsqueeze(1) * self._tril.reshape(n, 1, n)                  # (N, k, 6, i)
+        IP = torch.bmm(I6.reshape(N * n, 6, 6), P.reshape(N * n, 6, n))                   # (N k, 6, i)
+        Pt = P.reshape(N, 6 * n, n).transpose(1, 2)                                        # (N, i, 6 k)
+        M = torch.bmm(Pt, IP.reshape(N, 6 * n, n))
+        bias = torch.bmm(Pt, rnea.f.reshape(N, 6 * n, 1)).squeeze(-1)
+        return S, I6, rnea, M, bias
+
     def dynamics_with(self, theta: torch.Tensor, q, qd):
         """``M(q)`` (..., n, n) and ``C(q, qd) qd + G(q)`` (..., n) of this arm's kinematic tree
         with the inertial parameters ``theta (n, 10)`` in place of its own (no damping).
 
-        ``M_ij = S_i . Ic_max(i,j) S_j`` with the composite inertias ``Ic_k = sum_{l >= k} I_l``
-        (CRBA in the reference frame), the bias by RNEA; differentiable in ``theta``, ``q`` and
-        ``qd``. For ``theta = inertial_parameters()`` they equal :meth:`mass_matrix` and
-        ``bias_forces - damping qd``. ``theta`` need not be physical (a least-squares estimate).
+        One kinematic pass shared by both, in the reference frame: with ``S_i`` the joints'
+        motion subspaces, ``I_k`` the bodies' spatial inertias (from ``theta``) and ``f_k`` the
+        RNEA's body forces (:meth:`_body_forces`), and ``P_k = [S_i [i <= k]]_i (6, n)`` the
+        columns of the joints that move body ``k``,
+
+            M = sum_k P_k^T I_k P_k,   bias = sum_k P_k^T f_k
+
+        (CRBA with the composite inertias expanded, and the RNEA's backward pass): two batched
+        products over ``(6 n, n)``. Differentiable in ``theta``, ``q`` and ``qd``. For
+        ``theta = inertial_parameters()`` they equal :meth:`mass_matrix` and
+        ``bias_forces - damping qd`` (to rounding). ``theta`` need not be physical (a
+        least-squares estimate); ``M`` is symmetric to rounding.
         """
         theta = self._check_theta(theta)
         q, qd = self._broadcast(q=q, qd=qd)
         n, shape = self.n_dof, q.shape[:-1]
-        T, S = self._fast_geometry(q.reshape(-1, n))
-        I6 = self._spatial_inertias(T, self._pseudo_inertias(theta))                      # (N, n, 6, 6)
-        a0 = torch.cat([self.gravity.new_zeros(3), -self.gravity])
-        bias = self._rnea_core(S, I6, qd.reshape(-1, n), None, a0, self._crm_map)
-        Ic = I6.flip(1).cumsum(1).flip(1)
-        U = torch.matmul(Ic, S.unsqueeze(1).transpose(-1, -2)).transpose(-1, -2)          # (N, k, j, 6) = Ic_k S_j
-        idx = torch.arange(n, device=q.device)
-        kmax = torch.maximum(idx[:, None], idx[None, :])
-        M = (S.unsqueeze(2) * U[:, kmax, idx[None, :]]).sum(-1)
-        M = 0.5 * (M + M.transpose(-1, -2))
+        *_, M, bias = self._dynamics_with(theta, q.reshape(-1, n), qd.reshape(-1, n))
         return M.reshape(*shape, n, n), bias.reshape(*shape, n)
+
+    def forward_dynamics_with(self, theta: torch.Tensor, damping: torch.Tensor, q, qd, tau,
+                              armature: float = 0.0, jacobian: bool = False):
+        """Forward dynamics of this arm's kinematic tree with the inertial parameters
+        ``theta (n, 10)`` and viscous damping ``damping (n,)`` in place of its own:
+
+            qdd = (M(q) + armature 1)^-1 (tau - C(q, qd) qd - G(q) - damping qd)
+
+        (:meth:`dynamics_with`, then an LU solve: ``theta`` need not be physical), (..., n) x3 ->
+        (..., n); differentiable in every input. With ``jacobian=True`` also the derivatives
+        ``d qdd / d(tau, q, qd)`` (..., n, 3n), analytically from the same kinematic pass:
+
+            (M + armature 1)^-1 [1, -d ID / d q, -(d ID / d qd + diag(damping))]
+
+        with ``ID(q, qd, qdd) = M(q) qdd + C(q, qd) qd + G(q)`` at the solution
+        (:meth:`_inverse_dynamics_derivatives`), themselves differentiable.
+        """
+        theta = self._check_theta(theta)
+        damping = damping.to(dtype=self.dtype, device=self.device)
+        q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
+        n, shape = self.n_dof, q.shape[:-1]
+        q2, qd2 = q.reshape(-1, n), qd.reshape(-1, n)
+        S, I6, rnea, M, bias = self._dynamics_with(theta, q2, qd2)
+        if armature:
+            M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
+        qdd = torch.linalg.solve(M, tau.reshape(-1, n) - bias - damping * qd2)
+        if not jacobian:
+            return qdd.reshape(*shape, n)
+        d_q, d_qd = self._inverse_dynamics_derivatives(S, I6, rnea, qd2, qdd)
+        eye = torch.eye(n, dtype=M.dtype, device=M.device)
+        J = torch.linalg.solve(M, torch.cat([eye.expand_as(M), -d_q, -(d_qd + torch.diag(damping))], -1))
+        return qdd.reshape(*shape, n), J.reshape(*shape, n, 3 * n)
+
+    def _inverse_dynamics_derivatives(self, S, I6, rnea: "_RNEAPass", qd, qdd):
+        """``d ID / d q`` and ``d ID / d qd`` (N, i, m) of ``ID = M(q) qdd + C(q, qd) qd + G(q)``
+        from the RNEA pass at ``qdd = 0`` (:class:`_RNEAPass`), in reference coordinates.
+
+        Joint ``m`` moves the bodies ``k >= m`` rigidly along ``S_m``, so (Lie derivatives)
+        ``d S_j = S_m x S_j``, ``d I_k = S_m x* I_k - I_k S_m x``, and, with ``V^p_m = V_m - S_m qd_m``
+        and ``A^p_m`` the parent's velocity and acceleration,
+
+            d V_k / d q_m = S_m x (V_k - V^p_m),    d V_k / d qd_m = S_m
+            d A_k / d q_m = S_m x (A_k - A^p_m) - (S_m x V^p_m) x (V_k - V^p_m)
+            d A_k / d qd_m = S_m x (V_k - 2 V^p_m)
+
+        (``k >= m``, else 0), ``d f_k = d I_k A_k + I_k d A_k + d V_k x* I_k V_k + V_k x* (d I_k V_k + I_k d V_k)``
+        and ``d tau_i = [i >= m] (S_m x S_i) . F_i + sum_{k >= i} S_i . d f_k`` (``F_i = sum_{k >= i} f_k``).
+        """
+        N, n = qd.shape
+        crm = lambda x: (x @ self._crm_map).unflatten(-1, (6, 6))                         # noqa: E731
+        mv = lambda m, v: (m * v.unsqueeze(-2)).sum(-1)              # m v, broadcast   # noqa: E731
+        mtv = lambda m, v: (m * v.unsqueeze(-1)).sum(-2)             # m^T v            # noqa: E731
+        A = rnea.A + (S * qdd.unsqueeze(-1)).cumsum(-2)                                    # (N, k, 6)
+        IA = mv(I6, A)
+        F = (IA - mtv(rnea.CV, rnea.IV)).flip(-2).cumsum(-2).flip(-2)                      # f_k = I A + V x* I V
+        Vp = rnea.V - S * qd.unsqueeze(-1)                                                  # (N, m, 6)
+        Ap = A - S * qdd.unsqueeze(-1) - rnea.c
+        CS = crm(S)                                                                         # (N, m, 6, 6)
+        w = mv(CS, Vp)                                                                      # S_m x V^p_m
+        # fields of (joint m, body k): (N, m, k, 6); the bodies' own terms broadcast over m
+        CSm, V, CV, IV = CS.unsqueeze(2), rnea.V.unsqueeze(1), rnea.CV.unsqueeze(1), rnea.IV.unsqueeze(1)
+        dV = V - Vp.unsqueeze(2)                                                            # V_k - V^p_m
+        dV_q = mv(CSm, dV)
+        sIA, sIV = -mtv(CSm, IA.unsqueeze(1)), -mtv(CSm, IV)                                # S_m x* I_k (A_k, V_k)
+        # I_k applied to: S_m x A^p_m + w_m x dV (= S_m x A_k - d A_k / d q_m), w_m, d A_k / d qd_m, S_m
+        fields = torch.stack(torch.broadcast_tensors(
+            mv(CS, Ap).unsqueeze(2) + mv(crm(w).unsqueeze(2), dV), w.unsqueeze(2),
+            mv(CSm, V - 2 * Vp.unsqueeze(2)), S.unsqueeze(2)), 1)                           # (N, 4, m, k, 6)
+        Iz, Iw, IdA, IS = mv(I6[:, None, None], fields).unbind(1)
+        df = torch.cat([sIA - Iz - mtv(crm(dV_q), IV) - mtv(CV, sIV - Iw),                  # d f_k / d q_m
+                        IdA + sIV - mtv(CV, IS)], 1)                                        # d f_k / d qd_m
+        # sum over the bodies k >= i, m of S_i . d f_k: (N, 2m, k, i) masked, summed over k
+        D = (torch.bmm(df.reshape(N, 2 * n * n, 6), S.transpose(1, 2)).reshape(N, 2, n, n, n)
+             * self._mask_mki).sum(3)                                                       # (N, 2, m, i)
+        # the axis S_i (i >= m) moves with q_m: (S_m x S_i) . F_i
+        SxS = torch.bmm(CS.reshape(N, 6 * n, 6), S.transpose(1, 2)).reshape(N, n, 6, n)    # (N, m, 6, i)
+        E = (SxS * F.transpose(1, 2).unsqueeze(1)).sum(2) * self._tril.reshape(n, n).T     # (N, m, i)
+        return (D[:, 0] + E).transpose(1, 2), D[:, 1].transpose(1, 2)
 
     def kinetic_energy(self, q, qd) -> torch.Tensor:
         """``T = 1/2 sum_k V_k^T I_k V_k`` (= ``1/2 qd^T M qd``): (..., n) x2 -> (...,)."""
