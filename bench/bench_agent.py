@@ -1,7 +1,9 @@
 """Benchmark one active-inference agent step (belief + action) in a control loop.
 
 Models: 2-layer 64-unit tanh MLPs, ``g_v`` (n -> 2) and ``h`` (3n -> n), float32 (issue 4,
-"Benchmark"), for each ``n`` in ``--joints`` (default 2 and 7: the default arm and a Panda). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
+"Benchmark"), for each ``n`` in ``--joints`` (default 2 and 7: the default arm and a Panda); or,
+``--h inertial``, ``h`` = :class:`~torch_aif.learners.InertialPredictor` (its prior body) of each
+arm in ``--robots`` (zoo names or URDF paths; ``g_v`` stays the MLP). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
 and :class:`FastAgent` (the same ``agent_step`` compiled: traced + Inductor by default, or
 ``torch.compile`` with ``backend="dynamo"``). Default configuration:
 joint goal (attractor prior on ``mu2``), direct Gauss-Newton action path, torque limits.
@@ -11,10 +13,14 @@ Control loop, every step: observation tensors in (``q, qd`` from a trivial plant
 
 Prints: per-step latency at batch 1 (wall and CPU time, median of interleaved repeats), agent-steps/s at
 larger batches, compile time (first call, cold unless the Inductor cache is warm), threads and
-load average. The machine is shared: compare rows of one run, not across runs.
+load average. The machine is shared: compare rows of one run, not across runs. Variant
+``eager_autograd``: the eager agent with ``h``'s own action Jacobian hidden
+(:class:`~torch_aif.learners.AutogradJacobian`: ``dh/da`` by autograd, as for a model that does
+not know it), against ``eager`` (the model's ``value_and_action_jacobian``, if it has one).
 
     python bench/bench_agent.py                       # eager vs compiled, batch 1 + sweep
     python bench/bench_agent.py --variants eager,compiled,inductor_blas,dynamo,skip_guards --batches ''
+    python bench/bench_agent.py --h inertial --variants eager,eager_autograd --batches 32 --threads 1 --sweep-all
 """
 from __future__ import annotations
 
@@ -28,6 +34,7 @@ from torch import nn
 
 from torch_aif.inference import ActiveInferenceAgent, AgentConfig
 from torch_aif.inference.fast import DEFAULT_INDUCTOR_OPTIONS, FastAgent
+from torch_aif.learners import AutogradJacobian, InertialPredictor
 
 DT = 1e-3
 
@@ -49,6 +56,8 @@ def make_agent(variant: str, g_v, h, cfg: AgentConfig):
     decompose = {"post_grad_fusion_options": {"decompose_mm_pass": {}}}
     if variant == "eager":
         return ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    if variant == "eager_autograd":
+        return ActiveInferenceAgent(g_v=g_v, h=AutogradJacobian(h), config=cfg)
     dyn = {"backend": "dynamo"}
     settings = {
         "compiled": {},                                            # inductor backend
@@ -109,7 +118,12 @@ def main(argv=None):
                     help="disable Inductor's on-disk caches so 'compile s' is a cold compile")
     ap.add_argument("--jvp", default="reverse", choices=("forward", "reverse"))
     ap.add_argument("--joints", default="2,7",
-                    help="joint counts n for the batch-1 table (the sweep uses the first)")
+                    help="joint counts n for the batch-1 table (the sweep uses the first; --h mlp)")
+    ap.add_argument("--h", default="mlp", choices=("mlp", "inertial"), help="the dynamics model h")
+    ap.add_argument("--robots", default="tests/assets/arm3dof_skew.urdf,ur5,panda",
+                    help="arms for --h inertial (zoo names or URDF paths), in place of --joints")
+    ap.add_argument("--sweep-all", action="store_true",
+                    help="run the throughput sweep for every model of the batch-1 table, not the first")
     args = ap.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     sweep_variants = variants if args.sweep_variants is None else [
@@ -120,74 +134,108 @@ def main(argv=None):
         torch._inductor.config.force_disable_caches = True
 
     joints = [int(n) for n in args.joints.split(",") if n]
+    keys = joints if args.h == "mlp" else [r for r in args.robots.split(",") if r]
+    arms = {}
 
-    def models(n):
-        g_v, h = tanh_mlp(n, 2, seed=0), tanh_mlp(3 * n, n, seed=1)
+    def models(key):
+        """``(g_v, h, cfg, q_star, n)`` of a table row: ``key`` is ``n`` (``--h mlp``) or a robot."""
+        if args.h == "mlp":
+            n = key
+            h = tanh_mlp(3 * n, n, seed=1)
+        else:
+            if key not in arms:
+                arms[key] = load_arm(key)
+            n = arms[key].n_dof
+            h = InertialPredictor(arms[key])
+        g_v = tanh_mlp(n, 2, seed=0)
         cfg = AgentConfig(torque_limit=[5.0] * n, jvp=args.jvp)
         q_star = torch.tensor([0.1 if j % 2 == 0 else -0.1 for j in range(n)])
-        return g_v, h, cfg, q_star
+        return g_v, h, cfg, q_star, n
 
-    g_v, h, cfg, q_star = models(joints[0])
+    def label(key):
+        return str(key) if args.h == "mlp" else os.path.splitext(os.path.basename(key))[0]
+
     print(f"torch {torch.__version__}, {os.cpu_count()} CPU cores, float32, jvp={args.jvp}, "
           f"batch-1 threads={args.threads1}, sweep threads={threads}, "
           f"{'cold compiles' if args.cold else 'Inductor cache as found'}, load avg {load()}")
-    print("models: g_v n-64-64-2 tanh, h 3n-64-64-n tanh; config: attractor joint goal, direct "
+    h_desc = "h 3n-64-64-n tanh" if args.h == "mlp" else "h InertialPredictor (prior body) of the robot"
+    print(f"models: g_v n-64-64-2 tanh, {h_desc}; config: attractor joint goal, direct "
           "Gauss-Newton action, torque limit 5 N m")
 
-    agents, compile_s = {}, {}
+    agents, compile_s, dims = {}, {}, {}
     torch.set_num_threads(args.threads1)
     print("\n== batch 1, control loop (observation in, action out, every step) ==")
     print(f"medians of {args.repeats} interleaved repeats of {args.steps1} steps; 'best' = fastest repeat")
-    print(f"{'variant':18s} {'n':>3s} {'compile s':>9s} {'wall us/step':>13s} {'cpu us/step':>12s} "
-          f"{'best us':>9s}")
-    cells = [(v, n) for n in joints for v in variants]
-    for v, n in cells:
-        g_v_n, h_n, cfg_n, q_star_n = models(n)
+    print(f"{'variant':18s} {'model':>14s} {'n':>3s} {'compile s':>9s} {'wall us/step':>13s} "
+          f"{'cpu us/step':>12s} {'best us':>9s}")
+    cells = [(v, k) for k in keys for v in variants]
+    goals = {}
+    for v, k in cells:
+        g_v_n, h_n, cfg_n, q_star_n, n = models(k)
+        dims[k], goals[k] = n, q_star_n
         ag = make_agent(v, g_v_n, h_n, cfg_n)
         ag.reset(torch.zeros(1, n))
         ag.set_goal(q_star=q_star_n)
         t0 = time.perf_counter()
         control_loop(ag, 1, 3, n)              # first calls: compile (compiled variants)
-        compile_s[v, n] = time.perf_counter() - t0
-        agents[v, n] = ag
+        compile_s[v, k] = time.perf_counter() - t0
+        agents[v, k] = ag
     # interleaved repeats (A B C A B C ...): load changes hit every cell alike
     rows = {c: [] for c in cells}
     for _ in range(args.repeats):
-        for v, n in cells:
-            rows[v, n].append(control_loop(agents[v, n], 1, args.steps1, n))
+        for v, k in cells:
+            rows[v, k].append(control_loop(agents[v, k], 1, args.steps1, dims[k]))
     walls = {}
-    for v, n in cells:
-        wall = statistics.median(r[0] for r in rows[v, n])
-        cpu = statistics.median(r[1] for r in rows[v, n])
-        best = min(r[0] for r in rows[v, n])
-        walls[v, n] = wall
-        base = walls[variants[0], n]
-        ratio = f"x{base / wall:.1f} vs {variants[0]}"
-        if n != joints[0] and (v, joints[0]) in walls:
-            ratio += f", {wall / walls[v, joints[0]]:.2f}x its n={joints[0]} time"
-        print(f"{v:18s} {n:3d} {compile_s[v, n]:9.1f} {wall * 1e6:13.1f} {cpu * 1e6:12.1f} {best * 1e6:9.1f}  "
-              f"{ratio}", flush=True)
+    for v, k in cells:
+        wall = statistics.median(r[0] for r in rows[v, k])
+        cpu = statistics.median(r[1] for r in rows[v, k])
+        best = min(r[0] for r in rows[v, k])
+        walls[v, k] = wall
+        base = walls[variants[0], k]
+        ratio = f"x{base / wall:.2f} vs {variants[0]}"
+        if k != keys[0] and (v, keys[0]) in walls:
+            ratio += f", {wall / walls[v, keys[0]]:.2f}x its {label(keys[0])} time"
+        print(f"{v:18s} {label(k):>14s} {dims[k]:3d} {compile_s[v, k]:9.1f} {wall * 1e6:13.1f} "
+              f"{cpu * 1e6:12.1f} {best * 1e6:9.1f}  {ratio}", flush=True)
     print(f"load avg {load()}")
-    agents = {v: agents[v, joints[0]] for v in variants}
 
     if batches:
         torch.set_num_threads(threads)
         print(f"\n== throughput, {threads} threads (agent-steps/s = batch * steps / wall time) ==")
-        print(f"{'variant':18s} {'batch':>6s} {'compile s':>9s} {'ms/step':>9s} {'agent-steps/s':>14s} {'agent-steps/cpu-s':>18s}")
-        for B in batches:
-            steps = max(5, min(200, int(2e5 // B)))
-            for v in sweep_variants:
-                ag = agents.get(v) or make_agent(v, g_v, h, cfg)
-                agents[v] = ag
-                ag.reset(torch.zeros(B, joints[0]))
-                ag.set_goal(q_star=q_star)
-                t0 = time.perf_counter()
-                control_loop(ag, B, 2, joints[0])  # a new batch shape recompiles (dynamic=False)
-                c = time.perf_counter() - t0
-                wall, cpu, _ = timed(lambda: control_loop(ag, B, steps, joints[0]), args.repeats)
-                print(f"{v:18s} {B:6d} {c:9.1f} {wall * 1e3:9.3f} {B / wall:14.3e} {B / cpu:18.3e}",
-                      flush=True)
+        print(f"{'variant':18s} {'model':>14s} {'batch':>6s} {'compile s':>9s} {'ms/step':>9s} "
+              f"{'agent-steps/s':>14s} {'agent-steps/cpu-s':>18s}")
+        for k in (keys if args.sweep_all else keys[:1]):
+            n = dims[k]
+            for B in batches:
+                steps = max(5, min(200, int(2e5 // B)))
+                walls = {}
+                for v in sweep_variants:
+                    if (v, k) not in agents:
+                        g_v_n, h_n, cfg_n, _, _ = models(k)
+                        agents[v, k] = make_agent(v, g_v_n, h_n, cfg_n)
+                    ag = agents[v, k]
+                    ag.reset(torch.zeros(B, n))
+                    ag.set_goal(q_star=goals[k])
+                    t0 = time.perf_counter()
+                    control_loop(ag, B, 2, n)  # a new batch shape recompiles (dynamic=False)
+                    c = time.perf_counter() - t0
+                    wall, cpu, _ = timed(lambda: control_loop(ag, B, steps, n), args.repeats)
+                    walls[v] = wall
+                    ratio = f"x{walls[sweep_variants[0]] / wall:.2f} vs {sweep_variants[0]}"
+                    print(f"{v:18s} {label(k):>14s} {B:6d} {c:9.1f} {wall * 1e3:9.3f} {B / wall:14.3e} "
+                          f"{B / cpu:18.3e}  {ratio}", flush=True)
         print(f"load avg {load()}")
+
+
+def load_arm(name: str, dtype=torch.float32):
+    """A zoo robot (``torch_aif.robot.zoo_names()``) or a URDF path, as an :class:`Arm`."""
+    import warnings
+    from torch_aif.robot import Arm, load_zoo_arm
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")            # URDF items the parser ignores
+        if name.endswith(".urdf"):
+            return Arm.from_urdf(name, dtype=dtype)
+        return load_zoo_arm(name, dtype=dtype)
 
 
 if __name__ == "__main__":

@@ -352,6 +352,35 @@ def _public_compile(gm, example: list, reason: BaseException):
     return fn, None
 
 
+class _Method(nn.Module):
+    """``forward`` = ``model.<name>``: lets ``torch.func.functional_call`` run another method of a
+    model with substituted tensors (``model``'s names with the prefix ``model.``)."""
+
+    def __init__(self, model: nn.Module, name: str):
+        super().__init__()
+        self.model, self.name = model, name
+
+    def forward(self, *args):
+        return getattr(self.model, self.name)(*args)
+
+
+class _Bound:
+    """``model`` called with the graph's tensors ``params`` (``functional_call``); a model's known
+    action Jacobian (``value_and_action_jacobian``, see
+    :func:`~torch_aif.inference.free_energy.h_and_action_jacobian`) is bound the same way, so the
+    traced step takes the route the eager step takes."""
+
+    def __init__(self, model: nn.Module, params: dict):
+        self.model, self.params = model, params
+        if hasattr(model, "value_and_action_jacobian"):
+            method = _Method(model, "value_and_action_jacobian")
+            prefixed = {"model." + k: v for k, v in params.items()}
+            self.value_and_action_jacobian = lambda x: torch.func.functional_call(method, prefixed, (x,))
+
+    def __call__(self, *args):
+        return torch.func.functional_call(self.model, self.params, args)
+
+
 class TracedStep:
     """The agent step for one static key: ``make_fx`` to ATen, then ``torch._inductor.compile``.
 
@@ -373,7 +402,7 @@ class TracedStep:
             if not isinstance(model, nn.Module):
                 return model
             params = dict(zip(names, tensors))
-            return lambda *args: torch.func.functional_call(model, params, args)
+            return _Bound(model, params)
 
         def flat(*xs):
             xs = list(xs)

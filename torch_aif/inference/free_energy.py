@@ -368,6 +368,21 @@ def h_input(action: Tensor, mu: Tensor, mu1: Tensor) -> Tensor:
     return torch.cat(torch.broadcast_tensors(action, mu, mu1), dim=-1)
 
 
+def h_and_action_jacobian(h, action: Tensor, mu: Tensor, mu1: Tensor, mode: str = "reverse"):
+    """``(h(x) (..., n), dh/da (..., n, n))`` at ``x = h_input(a, mu, mu1)``.
+
+    A model that knows ``dh/da`` (a method ``value_and_action_jacobian(x)``, e.g.
+    :class:`~torch_aif.learners.base.KnownActionJacobian`: the analytic ``h`` and the inertial
+    learner, ``dh/da = M(q)^-1``) gives it; for every other model it is autograd's,
+    :func:`model_jacobian` of ``a -> h(h_input(a, mu, mu1))`` in ``mode``. Either way the result
+    is differentiable again (in ``a``, ``mu``, ``mu1``).
+    """
+    known = getattr(h, "value_and_action_jacobian", None)
+    if known is not None:
+        return known(h_input(action, mu, mu1))
+    return model_jacobian(lambda a: h(h_input(a, mu, mu1)), action, mode)
+
+
 def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
                       prec: dict, goals: Sequence = (), jvp_mode: str = "reverse",
                       huber: float = 0.0) -> dict:

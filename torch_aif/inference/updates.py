@@ -16,7 +16,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from .free_energy import (Belief, SensorSample, free_energy_terms, h_input, model_jacobian,
+from .free_energy import (Belief, SensorSample, free_energy_terms, h_and_action_jacobian, h_input,
                           model_jvp)
 from .linalg import spd_solve
 
@@ -155,7 +155,8 @@ def direct_action_step(belief: Belief, action: Tensor, h, p_h: Tensor, damping: 
     """Damped Gauss-Newton step on the dynamics term through the agent's model ``h``.
 
     ``dF/da = -(dh/da)^T P_h e_h`` with ``e_h = mu2 - h(a, mu, mu1)`` and ``dh/da (..., n, n)``
-    from autograd (:func:`model_jacobian`); the returned step is
+    from the model if it knows it, else from autograd (:func:`h_and_action_jacobian`); the
+    returned step is
 
         delta = -((dh/da)^T (dh/da) + lambda I)^-1 dF/da,
 
@@ -165,7 +166,7 @@ def direct_action_step(belief: Belief, action: Tensor, h, p_h: Tensor, damping: 
     """
     mu, mu1, mu2 = belief
     n = action.shape[-1]
-    h_val, J = model_jacobian(lambda a: h(h_input(a, mu, mu1)), action, jvp_mode)
+    h_val, J = h_and_action_jacobian(h, action, mu, mu1, jvp_mode)
     r = p_h * (mu2 - h_val)                                                 # (..., n)
     JT = J.transpose(-1, -2)
     dF_da = -(JT @ r.unsqueeze(-1)).squeeze(-1)

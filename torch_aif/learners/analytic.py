@@ -22,7 +22,7 @@ from typing import Callable
 import torch
 from torch import nn
 
-from .base import Predictor
+from .base import KnownActionJacobian, Predictor
 
 
 class AnalyticPredictor(Predictor):
@@ -76,12 +76,26 @@ def analytic_g_v(arm, camera) -> AnalyticPredictor:
     return AnalyticPredictor(n, 2, fn, modules, name="g_v = camera.ee_pixels(arm, q)")
 
 
-def analytic_h(arm) -> AnalyticPredictor:
-    """Ground-truth ``h``: ``cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` by Eq. 22."""
-    n = _n_dof(arm)
+class AnalyticDynamics(KnownActionJacobian, AnalyticPredictor):
+    """Ground-truth ``h``: ``x = cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` by Eq. 22,
+    ``qdd = M(q)^-1 (a - C(q, qd) qd - G(q) - beta qd)`` (``arm.forward_dynamics``), with its
+    action Jacobian ``dh/da = M(q)^-1`` from the same Cholesky solve
+    (:class:`~torch_aif.learners.base.KnownActionJacobian`)."""
 
-    def fn(x: torch.Tensor) -> torch.Tensor:
+    def __init__(self, arm):
+        n = _n_dof(arm)
+        super().__init__(3 * n, n, self._dynamics, {"arm": arm}, name="h = arm.forward_dynamics(q, qd, a)")
+
+    def _dynamics(self, x: torch.Tensor, jacobian: bool | str = False):
+        n = self.out_features
         a, q, qd = x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
-        return arm.forward_dynamics(q, qd, a)
+        return self.models["arm"].forward_dynamics(q, qd, a, jacobian=jacobian)
 
-    return AnalyticPredictor(3 * n, n, fn, {"arm": arm}, name="h = arm.forward_dynamics(q, qd, a)")
+    def _value_and_action_jacobian(self, x: torch.Tensor):
+        return self._dynamics(x, jacobian="tau")
+
+
+def analytic_h(arm) -> AnalyticDynamics:
+    """Ground-truth ``h``: ``cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` by Eq. 22
+    (:class:`AnalyticDynamics`, an :class:`AnalyticPredictor` that knows ``dh/da``)."""
+    return AnalyticDynamics(arm)

@@ -199,3 +199,37 @@ class Predictor(nn.Module, abc.ABC):
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, out_features={self.out_features}"
+
+
+class KnownActionJacobian:
+    """Mixin of a :class:`Predictor` ``h: x = cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` that knows
+    its Jacobian in the action, ``dh/da (..., n, n)`` (the first ``n`` inputs).
+
+    The agent's Gauss-Newton action step needs ``h(x)`` and ``dh/da`` every control step
+    (:func:`torch_aif.inference.free_energy.h_and_action_jacobian`); for a model with this mixin it
+    calls :meth:`value_and_action_jacobian` instead of pulling ``n`` cotangents back through the
+    model's graph by autograd (what every other model gets). A subclass implements
+    ``_value_and_action_jacobian(x2d (N, 3n)) -> (qdd (N, n), dh/da (N, n, n))`` with
+    differentiable tensor operations (a gradient of the returned Jacobian is then autograd's), and
+    no Python branching on tensor values (the compiled agent traces it).
+    """
+
+    def value_and_action_jacobian(self, x: torch.Tensor):
+        """``(h(x) (..., n), dh/da (..., n, n))`` for ``x (..., 3n)``; ``J[..., i, j] = d h_i / d a_j``."""
+        self._check_x(x)
+        lead, n = x.shape[:-1], self.out_features
+        y, J = self._value_and_action_jacobian(x.reshape(-1, self.in_features))
+        return y.reshape(*lead, n), J.reshape(*lead, n, n)
+
+
+class AutogradJacobian(nn.Module):
+    """``model`` with its own Jacobian hidden: ``forward`` is ``model``'s, and the agent gets every
+    derivative by autograd (the route of a model without :class:`KnownActionJacobian`); for
+    comparing the two routes (tests, ``bench/bench_agent.py``)."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x)

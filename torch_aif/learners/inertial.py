@@ -35,7 +35,10 @@ asks for every step, is analytic (:meth:`torch_aif.robot.Arm.forward_dynamics_wi
 ``jacobian=True``: ``M^-1 [1, -dID/dq, -(dID/dqd + diag beta)]`` from the RNEA's derivatives),
 and autograd uses it (:class:`_KnownJacobian`) instead of pulling each output back through the
 dynamics' graph: forward + Jacobian at batch 1 ~0.4x the time of plain autograd
-(``bench/bench_inertial_stream.py``).
+(``bench/bench_inertial_stream.py``). The agent's Gauss-Newton action step needs only
+``dh/da = (M_phi + armature I)^-1``, which the predictor gives with the prediction
+(:class:`~torch_aif.learners.base.KnownActionJacobian`: one LU solve with the right-hand sides
+``[a - b_phi - beta qd, I]``, no derivative of the dynamics at all).
 
 ``forget_samples`` (a change of the body, detected by the change detector) makes the current
 estimate the prior mean and scales ``A`` and ``b`` by ``forget_factor`` (default 0): the new
@@ -62,6 +65,7 @@ from __future__ import annotations
 
 import torch
 
+from .base import KnownActionJacobian
 from .kinematic import KinematicPredictor
 
 
@@ -111,7 +115,7 @@ class _KnownJacobian(torch.autograd.Function):
         return (ctx.jacobian(x, c) * t.unsqueeze(-2)).sum(-1)
 
 
-class InertialPredictor(KinematicPredictor):
+class InertialPredictor(KnownActionJacobian, KinematicPredictor):
     """``h``: ``cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` with learned inertial parameters.
 
     Args:
@@ -178,8 +182,9 @@ class InertialPredictor(KinematicPredictor):
             return _KnownJacobian.apply(x, self.phi, self._qdd, self._qdd_jacobian)
         return self._qdd(x, self.phi)
 
-    def _qdd(self, x: torch.Tensor, phi: torch.Tensor, jacobian: bool = False):
-        """``x (N, 3n) -> qdd (N, n)`` (and, with ``jacobian``, ``d qdd / dx (N, n, 3n)``) by
+    def _qdd(self, x: torch.Tensor, phi: torch.Tensor, jacobian: bool | str = False):
+        """``x (N, 3n) -> qdd (N, n)`` (and, with ``jacobian=True``, ``d qdd / dx (N, n, 3n)``;
+        ``"tau"``: ``d qdd / da = (M_phi + armature 1)^-1 (N, n, n)``) by
         :meth:`torch_aif.robot.Arm.forward_dynamics_with` with the estimate ``phi``."""
         n = self.n
         a, q, qd = x.split(n, -1)
@@ -189,6 +194,11 @@ class InertialPredictor(KinematicPredictor):
 
     def _qdd_jacobian(self, x: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
         return self._qdd(x, phi, jacobian=True)[1]
+
+    def _value_and_action_jacobian(self, x: torch.Tensor):
+        """``(qdd (N, n), dh/da = (M_phi(q) + armature 1)^-1 (N, n, n))`` for ``x (N, 3n)``: one
+        kinematic pass and one LU solve, no derivative of the RNEA (:class:`KnownActionJacobian`)."""
+        return self._qdd(x, self.phi, jacobian="tau")
 
     # ------------------------------------------------------------------ update
     def _regressor(self, q, qd, qdd) -> torch.Tensor:

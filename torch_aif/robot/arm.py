@@ -52,21 +52,35 @@ def _np_skew(v):
 
 
 def _spd_solve(M: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Solve ``M x = b`` for symmetric positive-definite (..., n, n), (..., n) -> (..., n).
+    """Solve ``M x = b`` for symmetric positive-definite (..., n, n), (..., n) -> (..., n), or
+    ``M X = B`` for several right-hand sides, ``B (..., n, k)`` (``B.dim() == M.dim()``) -> (..., n, k).
 
     n <= 2 in closed form (batched LAPACK calls on tiny matrices are slow on CPU; at batch 1
     the two cost the same); otherwise Cholesky. Both are differentiable to any order.
     """
     n = M.shape[-1]
+    cols = b.dim() == M.dim()                 # B (..., n, k): the rows of B are dim -2
     if n == 1:
-        return b / M[..., 0]
+        return b / (M if cols else M[..., 0])
     if n == 2:
         # x = adj(M) b / det(M) with M = [[a, c], [c, d]]; unbind gives all entries in one op
         a, c, _, d = M.reshape(*M.shape[:-2], 4).unbind(-1)
-        b0, b1 = b.unbind(-1)
-        return torch.stack([d * b0 - c * b1, a * b1 - c * b0], -1) / (a * d - c * c).unsqueeze(-1)
+        det = a * d - c * c
+        if cols:
+            a, c, d, det = (t[..., None] for t in (a, c, d, det))
+        b0, b1 = b.unbind(-2 if cols else -1)
+        return torch.stack([d * b0 - c * b1, a * b1 - c * b0], -2 if cols else -1) / det.unsqueeze(-1)
     L = torch.linalg.cholesky(M)
+    if cols:
+        return torch.cholesky_solve(b, L)
     return torch.cholesky_solve(b.unsqueeze(-1), L).squeeze(-1)
+
+
+def _solve_with_inverse(solve, M: torch.Tensor, rhs: torch.Tensor):
+    """``(M^-1 rhs (N, n), M^-1 (N, n, n))`` by one ``solve(M, B)`` with ``B = [rhs, 1] (N, n, 1 + n)``."""
+    eye = torch.eye(M.shape[-1], dtype=M.dtype, device=M.device).expand_as(M)
+    X = solve(M, torch.cat([rhs.unsqueeze(-1), eye], -1))
+    return X[..., 0], X[..., 1:]
 
 
 def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -659,12 +673,16 @@ class Arm(nn.Module):
         q = self._check(q, "q")
         return self._rnea(q, torch.zeros_like(q), None)
 
-    def forward_dynamics(self, q, qd, tau) -> torch.Tensor:
+    def forward_dynamics(self, q, qd, tau, jacobian: bool | str = False):
         """Paper Eq. 22: ``qdd = M(q)^-1 (tau - C(q, qd) qd - G(q) - beta qd)``.
 
         (..., n) x3 -> (..., n); one kinematic pass shared by CRBA (``M``) and RNEA (the bias),
-        then a Cholesky solve (closed form for n <= 2), differentiable to any order.
+        then a Cholesky solve (closed form for n <= 2), differentiable to any order. With
+        ``jacobian="tau"`` also ``d qdd / d tau = M(q)^-1`` (..., n, n), from the same solve
+        (:func:`_spd_solve` with the right-hand sides ``[rhs, 1]``).
         """
+        if jacobian not in (False, "tau"):
+            raise ValueError(f"forward_dynamics: jacobian must be False or 'tau', got {jacobian!r}")
         q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
         n, shape = self.n_dof, q.shape[:-1]
         k = self._dyn_consts()
@@ -673,7 +691,10 @@ class Arm(nn.Module):
         M = self._crba_core(T, z, o, c, k)
         I6 = self._spatial_inertias(T, k["J"])
         rhs = tau.reshape(-1, n) - self._rnea_core(S, I6, qd2, None, k["a0"], self._crm_map) - self.damping * qd2
-        return _spd_solve(M, rhs).reshape(*shape, n)
+        if not jacobian:
+            return _spd_solve(M, rhs).reshape(*shape, n)
+        qdd, J = _solve_with_inverse(_spd_solve, M, rhs)
+        return qdd.reshape(*shape, n), J.reshape(*shape, n, n)
 
     # ------------------------------------------------------------------ linear-in-parameters form
     #: names of a body's 10 standard inertial parameters, in the order of :meth:`inertial_parameters`
@@ -783,8 +804,12 @@ class Arm(nn.Module):
             (M + armature 1)^-1 [1, -d ID / d q, -(d ID / d qd + diag(damping))]
 
         with ``ID(q, qd, qdd) = M(q) qdd + C(q, qd) qd + G(q)`` at the solution
-        (:meth:`_inverse_dynamics_derivatives`), themselves differentiable.
+        (:meth:`_inverse_dynamics_derivatives`), themselves differentiable. With
+        ``jacobian="tau"`` only the first block, ``d qdd / d tau = (M + armature 1)^-1`` (..., n, n),
+        from the same LU solve (the agent's Gauss-Newton step needs no more).
         """
+        if jacobian not in (False, True, "tau"):
+            raise ValueError(f"forward_dynamics_with: jacobian must be False, True or 'tau', got {jacobian!r}")
         theta = self._check_theta(theta)
         damping = damping.to(dtype=self.dtype, device=self.device)
         q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
@@ -793,7 +818,11 @@ class Arm(nn.Module):
         S, I6, rnea, M, bias = self._dynamics_with(theta, q2, qd2)
         if armature:
             M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
-        qdd = torch.linalg.solve(M, tau.reshape(-1, n) - bias - damping * qd2)
+        rhs = tau.reshape(-1, n) - bias - damping * qd2
+        if jacobian == "tau":
+            qdd, J = _solve_with_inverse(torch.linalg.solve, M, rhs)
+            return qdd.reshape(*shape, n), J.reshape(*shape, n, n)
+        qdd = torch.linalg.solve(M, rhs)
         if not jacobian:
             return qdd.reshape(*shape, n)
         d_q, d_qd = self._inverse_dynamics_derivatives(S, I6, rnea, qd2, qdd)
