@@ -150,3 +150,69 @@ def test_noisy_agent_config_caps_the_goal_at_the_velocity_limits():
             assert c.goal_max_speed == arm.velocity_limit.tolist() and c.goal_max_accel is None
         else:
             assert c.goal_max_speed is None
+
+
+# --------------------------------------------------------------- image goals near joint limits
+def test_weighted_pseudo_inverse_leaves_a_down_weighted_joint_out_of_the_task():
+    from torch_aif.inference.goals import damped_pseudo_inverse_direction as dpi
+    g = torch.Generator().manual_seed(1)
+    J, e = torch.randn(4, 2, 5, generator=g, dtype=DT), torch.randn(4, 2, generator=g, dtype=DT)
+    assert torch.equal(dpi(J, e, 1e-3, torch.ones(4, 5, dtype=DT)), dpi(J, e, 1e-3))
+    w = torch.ones(4, 5, dtype=DT)
+    w[:, 2] = 1e-3
+    d = dpi(J, e, 1e-6, w)
+    assert float(d[:, 2].abs().max()) < 1e-2 * float(d.abs().max())        # joint 2 barely moves
+    torch.testing.assert_close(J @ d.unsqueeze(-1), e.unsqueeze(-1), rtol=1e-4, atol=1e-4)   # the task is met
+
+
+def _image_goal_setup():
+    arm = robot.Arm.from_urdf("tests/assets/arm3dof_skew.urdf", dtype=DT)
+    cam, _ = robot.auto_camera(arm)
+    g_v = learners.analytic_g_v(arm, cam)
+    limits = (arm.q_lower.tolist(), arm.q_upper.tolist())
+    return arm, g_v, limits
+
+
+def test_limit_weights_and_unchanged_direction_away_from_the_limits():
+    arm, g_v, limits = _image_goal_setup()
+    v_star = g_v(torch.tensor([[0.3, 0.2, -0.4]], dtype=DT)).detach()[0]
+    rest = torch.zeros(3, dtype=DT)
+    plain = ImageGoal(v_star, rest=rest, null_gain=1.0)
+    guarded = ImageGoal(v_star, rest=rest, null_gain=1.0, limits=limits, limit_margin=0.2)
+    mu = torch.tensor([[0.1, -0.2, 0.5], [2.45, 1.1, -1.95]], dtype=DT)   # inside; near the upper/upper/lower limits
+    w = guarded.limit_weights(mu)
+    torch.testing.assert_close(w[0], torch.ones(3, dtype=DT))
+    lo, hi = arm.q_lower, arm.q_upper
+    torch.testing.assert_close(w[1], torch.minimum(mu[1] - lo, hi - mu[1]) / 0.2)
+    # away from every limit the direction is the unweighted one, bit for bit
+    assert torch.equal(guarded.direction(mu[:1], g_v, "reverse"), plain.direction(mu[:1], g_v, "reverse"))
+    assert not torch.allclose(guarded.direction(mu[1:], g_v, "reverse"), plain.direction(mu[1:], g_v, "reverse"))
+    # off by default, and checked
+    assert ImageGoal(v_star, limits=limits).limit_weights(mu) is None
+    with pytest.raises(ValueError, match="limit_margin"):
+        ImageGoal(v_star, limits=limits, limit_margin=-1.0)
+    with pytest.raises(ValueError, match="lower < upper"):
+        ImageGoal(v_star, limits=([0.0, 1.0], [1.0, 0.5]), limit_margin=0.1)
+
+
+def test_limit_weighted_image_goal_gradient_matches_finite_differences():
+    arm, g_v, limits = _image_goal_setup()
+    goal = ImageGoal(g_v(torch.tensor([[0.3, 0.2, -0.4]], dtype=DT)).detach()[0], rest=torch.zeros(3, dtype=DT),
+                     null_gain=1.0, limits=limits, limit_margin=0.3)
+    mu = torch.tensor([[2.35, 0.1, -1.85]], dtype=DT, requires_grad=True)   # joints 1 and 3 inside the margin
+    mu1 = torch.tensor([[0.1, -0.2, 0.3]], dtype=DT, requires_grad=True)
+    mu2 = torch.tensor([[0.5, 0.1, -0.2]], dtype=DT, requires_grad=True)
+    assert bool((goal.limit_weights(mu.detach()) < 1).sum() == 2)
+    assert torch.autograd.gradcheck(lambda a, b, c: goal.energy(Belief(a, b, c), g_v), (mu, mu1, mu2))
+
+
+def test_agent_passes_limits_to_image_goals_only():
+    arm, g_v, limits = _image_goal_setup()
+    agent = ActiveInferenceAgent(g_v=g_v, h=learners.analytic_h(arm), config=AgentConfig(image_limit_margin=0.1))
+    agent.reset(torch.zeros(1, 3, dtype=DT))
+    agent.set_goal(v_star=torch.tensor([300.0, 200.0], dtype=DT), limits=limits)
+    assert agent.goals[0].limits == tuple(tuple(x) for x in limits) and agent.goals[0].limit_margin == 0.1
+    with pytest.raises(ValueError, match="limits go with an image goal"):
+        agent.set_goal(q_star=torch.zeros(3, dtype=DT), limits=limits)
+    with pytest.raises(ValueError, match="image_limit_margin"):
+        AgentConfig(image_limit_margin=-0.1).check()

@@ -183,7 +183,8 @@ def run_reach(cfg, run_dir=None) -> dict:
         tol = cfg.goal.tolerance or 0.01
     else:
         # a redundant arm's null space is pulled toward the start (home) posture
-        agent.set_goal(v_star=v_star, rest=q0.to(dtype))
+        # ... and, with agent.image_limit_margin > 0, its pseudo-inverse keeps off the joint limits
+        agent.set_goal(v_star=v_star, rest=q0.to(dtype), limits=(arm.q_lower, arm.q_upper))
         tol = cfg.goal.tolerance or 2.0
 
     online = None

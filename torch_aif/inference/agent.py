@@ -63,7 +63,10 @@ class AgentConfig(CountsChanges):
     per rad^2 for joint goals, per px^2 for image goals); ``image_damping`` relative damping of the
     pseudo-inverse of ``J_gv``; ``image_null_gain`` the null-space pull toward a rest posture of an
     image goal on a redundant arm (``set_goal(v_star=..., rest=...)``; 1 = the joint attractor's
-    dynamics in the null space; no effect without ``rest`` or when ``n <= d_v``). Integral action
+    dynamics in the null space; no effect without ``rest`` or when ``n <= d_v``);
+    ``image_limit_margin`` [rad] (0 = off): on a redundant arm, with the joint limits given to
+    ``set_goal(..., limits=...)``, joints within this distance of a limit are weighted down in the
+    image goal's pseudo-inverse (:class:`ImageGoal`). Integral action
     of a joint goal (:class:`JointGoal`): ``goal_ki`` [1/s] (0 = off), ``goal_i_band`` [rad] (only
     joints that close to their goal integrate), ``goal_i_max`` [rad] (clamp of the offset): it
     removes the steady-state error ``b / goal_kp`` a biased learned ``h`` leaves. Caps of the
@@ -118,6 +121,7 @@ class AgentConfig(CountsChanges):
     goal_accel_fraction: float = 0.0
     image_damping: float = 1e-3
     image_null_gain: float = 1.0
+    image_limit_margin: float = 0.0
     sensor_huber: float = 0.0
     jvp: str = "reverse"
     divergence: str = "flag"
@@ -151,7 +155,8 @@ class AgentConfig(CountsChanges):
             if not (getattr(self, name) > 0):
                 bad(name, "must be > 0")
         for name in ("p_q", "p_qd", "p_v", "p_vd", "p_h", "gn_gain", "gn_damping", "k_a",
-                     "sensory_c", "dt_a", "image_damping", "image_null_gain", "goal_ki", "goal_i_band",
+                     "sensory_c", "dt_a", "image_damping", "image_null_gain", "image_limit_margin",
+                     "goal_ki", "goal_i_band",
                      "goal_i_max", "sensor_huber", "goal_speed_fraction", "goal_accel_fraction"):
             v = getattr(self, name)
             if not (v >= 0) or v == float("inf"):
@@ -351,13 +356,15 @@ class ActiveInferenceAgent(nn.Module):
     # --------------------------------------------------------------------- goals
     def set_goal(self, goal: Optional[_Goal] = None, *, q_star: Optional[Tensor] = None,
                  v_star: Optional[Tensor] = None, form: Optional[str] = None,
-                 rest: Optional[Tensor] = None) -> None:
+                 rest: Optional[Tensor] = None, limits=None) -> None:
         """Replace the goal (may be called at any time during a run).
 
         ``set_goal(q_star=...)`` a joint goal ``(..., n)``; ``set_goal(v_star=...)`` an image goal
         ``(..., d_v)``, both with the config's form and gains (``form`` overrides the config);
         ``rest (..., n)``: with an image goal on a redundant arm, the posture its null space is
         pulled toward (gain ``config.image_null_gain``, see :class:`ImageGoal`);
+        ``limits = (q_lower, q_upper)`` (sequences of ``n`` floats): with an image goal, the joint
+        limits its pseudo-inverse keeps away from (``config.image_limit_margin``);
         ``set_goal(goal_obj)`` any goal term; ``set_goal(None)`` clears the goals.
         """
         given = sum(x is not None for x in (goal, q_star, v_star))
@@ -365,6 +372,8 @@ class ActiveInferenceAgent(nn.Module):
             raise ValueError("set_goal: give one of goal, q_star, v_star")
         if rest is not None and v_star is None:
             raise ValueError("set_goal: rest goes with an image goal (v_star=...)")
+        if limits is not None and v_star is None:
+            raise ValueError("set_goal: limits go with an image goal (v_star=...)")
         c = self.config
         form = c.goal_form if form is None else form
         if form not in GOAL_FORMS:
@@ -387,7 +396,10 @@ class ActiveInferenceAgent(nn.Module):
                     self._check_target("rest", rest, state.mu.shape[-1])
             goal = ImageGoal(v_star, form, prec, c.goal_kp, c.goal_kd, c.image_damping,
                              rest=rest, null_gain=c.image_null_gain, max_speed=c.goal_max_speed,
-                             max_accel=c.goal_max_accel)
+                             max_accel=c.goal_max_accel,
+                             limits=None if limits is None else tuple(
+                                 [float(x) for x in torch.as_tensor(side, dtype=torch.float64).reshape(-1).tolist()] for side in limits),
+                             limit_margin=c.image_limit_margin)
         if goal is None:
             self.goals = ()
             return

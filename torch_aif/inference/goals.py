@@ -40,18 +40,23 @@ Tensor = torch.Tensor
 GOAL_FORMS = ("attractor", "static")
 
 
-def damped_pseudo_inverse_direction(J: Tensor, err: Tensor, damping: float) -> Tensor:
-    """``J^T (J J^T + lambda I)^-1 err``: ``J (..., m, n)``, ``err (..., m)`` -> ``(..., n)``.
+def damped_pseudo_inverse_direction(J: Tensor, err: Tensor, damping: float,
+                                    weights: Optional[Tensor] = None) -> Tensor:
+    """``W J^T (J W J^T + lambda I)^-1 err``: ``J (..., m, n)``, ``err (..., m)`` -> ``(..., n)``.
 
-    ``lambda = damping * trace(J J^T) / m`` (relative, so the damping means the same for a
+    ``lambda = damping * trace(J W J^T) / m`` (relative, so the damping means the same for a
     pixel-scale or metre-scale ``g_v``) plus a tiny absolute floor against a zero Jacobian.
+    ``weights`` (``w (..., n)`` in ``(0, 1]``, ``W = diag(w)``; None = all 1, the plain damped
+    pseudo-inverse): the weighted least-norm solution, ``min sum_j dq_j^2 / w_j``, so a joint
+    with a small weight barely moves for the task (:meth:`ImageGoal.limit_weights`).
     """
     m = J.shape[-2]
-    JJt = J @ J.transpose(-1, -2)                                           # (..., m, m)
+    Jw = J if weights is None else J * weights.unsqueeze(-2)               # J W
+    JJt = Jw @ J.transpose(-1, -2)                                          # (..., m, m)
     lam = damping * JJt.diagonal(dim1=-2, dim2=-1).sum(-1) / m + 1e-12      # (...)
     eye = torch.eye(m, dtype=J.dtype, device=J.device)
     w = spd_solve(JJt + lam[..., None, None] * eye, err)                  # (..., m)
-    return (J.transpose(-1, -2) @ w.unsqueeze(-1)).squeeze(-1)
+    return (Jw.transpose(-1, -2) @ w.unsqueeze(-1)).squeeze(-1)
 
 
 def _caps(name: str, values) -> Optional[tuple]:
@@ -247,6 +252,16 @@ class ImageGoal(_Goal):
     ``q_rest`` inside the null space (with the same ``Kp, Kd``: a second-order attractor of the
     posture that leaves the pixel error, to first order, alone). It applies only when
     ``n > d_v`` (a static, shape-based choice), so a non-redundant arm's goal is unchanged.
+
+    Joint limits of a redundant arm (``limits = (q_lower, q_upper)``, sequences of ``n`` floats,
+    and ``limit_margin > 0`` [rad]): the pseudo-inverse is weighted,
+    ``w_j = clamp(d_j / limit_margin, 1e-3, 1)`` with ``d_j`` the belief's distance to joint
+    ``j``'s nearer limit (:func:`damped_pseudo_inverse_direction`). The least-norm motion can drive
+    a joint onto its stop, where it stays, and the pixel error with it (the Panda, analytic
+    models: 2 of 10 image goals, 3.0 and 13.7 px, the elbow at its limit). With the weight a
+    joint inside the margin leaves the task to the others, and the null-space pull (which then
+    holds it) takes it back toward the rest posture. Beyond the margin of every limit the weights
+    are 1 and the direction is the unweighted one bit for bit; off (``limit_margin = 0``) by default.
     """
 
     space = "image"
@@ -254,8 +269,19 @@ class ImageGoal(_Goal):
 
     def __init__(self, target, form="attractor", precision=0.01, kp=25.0, kd=10.0,
                  damping: float = 1e-3, name: str = "goal", rest: Optional[Tensor] = None,
-                 null_gain: float = 0.0, max_speed=None, max_accel=None):
+                 null_gain: float = 0.0, max_speed=None, max_accel=None, limits=None,
+                 limit_margin: float = 0.0):
         super().__init__(target, form, precision, kp, kd, name, max_speed, max_accel)
+        if not (float(limit_margin) >= 0) or float(limit_margin) == float("inf"):
+            raise ValueError(f"image goal limit_margin must be finite and >= 0, got {limit_margin}")
+        if limits is not None:
+            lo, hi = (tuple(float(x) for x in side) for side in limits)
+            if len(lo) != len(hi) or not all(a < b for a, b in zip(lo, hi)):
+                raise ValueError("image goal limits must be (q_lower, q_upper) of equal length with "
+                                 f"lower < upper, got {limits}")
+            limits = (lo, hi)
+        self.limits = limits
+        self.limit_margin = float(limit_margin)
         if not (float(damping) >= 0):
             raise ValueError(f"image goal damping must be >= 0, got {damping}")
         if not (float(null_gain) >= 0):
@@ -267,13 +293,26 @@ class ImageGoal(_Goal):
         self.rest = rest
         self.null_gain = float(null_gain)
 
+    def limit_weights(self, mu: Tensor) -> Optional[Tensor]:
+        """``w (..., n)``: ``clamp(d_j / limit_margin, 1e-3, 1)``, ``d_j`` the distance of ``mu_j``
+        to its nearer limit; None when off (no limits or ``limit_margin = 0``)."""
+        if self.limits is None or self.limit_margin <= 0:
+            return None
+        if len(self.limits[0]) != mu.shape[-1]:
+            raise ValueError(f"image goal limits have {len(self.limits[0])} joints, the belief {mu.shape[-1]}")
+        lo, hi = mu.new_tensor(self.limits[0]), mu.new_tensor(self.limits[1])
+        d = torch.minimum(mu - lo, hi - mu)
+        return torch.clamp(d / self.limit_margin, min=1e-3, max=1.0)
+
     def direction(self, mu, g_v, jvp_mode):
         v, J = model_jacobian(g_v, mu, jvp_mode)           # (..., d_v), (..., d_v, n)
-        d = damped_pseudo_inverse_direction(J, self.target - v, self.damping)
-        if self.rest is not None and self.null_gain > 0 and J.shape[-1] > J.shape[-2]:
+        redundant = J.shape[-1] > J.shape[-2]
+        w = self.limit_weights(mu) if redundant else None
+        d = damped_pseudo_inverse_direction(J, self.target - v, self.damping, w)
+        if self.rest is not None and self.null_gain > 0 and redundant:
             r = self.rest - mu                                             # (..., n)
             Jr = (J @ r.unsqueeze(-1)).squeeze(-1)                         # (..., d_v)
-            d = d + self.null_gain * (r - damped_pseudo_inverse_direction(J, Jr, self.damping))
+            d = d + self.null_gain * (r - damped_pseudo_inverse_direction(J, Jr, self.damping, w))
         return d
 
     def static_error(self, mu, g_v):
@@ -283,7 +322,7 @@ class ImageGoal(_Goal):
 def make_goal(space: str, target: Tensor, form: str, precision: float, kp: float, kd: float,
               damping: float = 1e-3, name: str = "goal", rest: Optional[Tensor] = None,
               null_gain: float = 0.0, integral: Optional[dict] = None, max_speed=None,
-              max_accel=None) -> Optional[_Goal]:
+              max_accel=None, limits=None, limit_margin: float = 0.0) -> Optional[_Goal]:
     """Factory: ``space in ("joint", "image")``; ``integral``: ``ki, band, limit`` of a joint goal;
     ``max_speed``, ``max_accel``: the attractor's per-joint caps."""
     if space == "joint":
@@ -291,5 +330,6 @@ def make_goal(space: str, target: Tensor, form: str, precision: float, kp: float
                          max_speed=max_speed, max_accel=max_accel)
     if space == "image":
         return ImageGoal(target, form, precision, kp, kd, damping, name, rest, null_gain,
-                         max_speed=max_speed, max_accel=max_accel)
+                         max_speed=max_speed, max_accel=max_accel, limits=limits,
+                         limit_margin=limit_margin)
     raise ValueError(f"goal space must be 'joint' or 'image', got {space!r}")
