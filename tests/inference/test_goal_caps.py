@@ -216,3 +216,23 @@ def test_agent_passes_limits_to_image_goals_only():
         agent.set_goal(q_star=torch.zeros(3, dtype=DT), limits=limits)
     with pytest.raises(ValueError, match="image_limit_margin"):
         AgentConfig(image_limit_margin=-0.1).check()
+
+
+@pytest.mark.slow
+def test_compiled_agent_with_limit_weighted_image_goal_matches_eager():
+    from torch_aif.inference.fast import FastAgent
+    arm, g_v, limits = _image_goal_setup()
+    h = learners.analytic_h(arm)
+    cfg = AgentConfig(torque_limit=arm.effort_limit.tolist(), image_limit_margin=0.3)
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    q = torch.tensor([[2.35, 0.1, -1.85], [0.2, -0.3, 0.4]], dtype=DT)      # arm 0 inside the margins
+    v_star = g_v(torch.tensor([[0.3, 0.2, -0.4]], dtype=DT)).detach()[0]
+    for ag in (eager, fast):
+        ag.reset(q.clone())
+        ag.set_goal(v_star=v_star, rest=torch.zeros(3, dtype=DT), limits=limits)
+    torch.set_num_threads(1)
+    for k in range(4):
+        obs = {"q": q + 0.01 * k, "qd": torch.full_like(q, 0.05)}
+        torch.testing.assert_close(fast.step(obs), eager.step(obs), rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(fast.state.mu2, eager.state.mu2, rtol=1e-9, atol=1e-9)

@@ -447,6 +447,23 @@ def block_any_robot_noisy(res: Results) -> str:
                      "median final error (rad)", "max final error (rad)"], rows)
 
 
+def block_any_robot_limits(res: Results) -> str:
+    """Image goals with the analytic models, the image goal's joint-limit weighting off
+    (``reach_image_analytic.json``, ``train/robots.py``) and on
+    (``reach_image_analytic_limits.json``, ``bash results/any_robot/limits_commands.sh``)."""
+    rows = []
+    for rel in res.glob("any_robot/*/reach_image_analytic_limits.json"):
+        robot = rel.split("/")[1]
+        for label, f in (("off (default)", f"any_robot/{robot}/reach_image_analytic.json"),
+                         ("on, `agent.image_limit_margin=0.2`", rel)):
+            r = res.json(f)
+            rows.append([ROBOT_LABELS.get(robot, robot), label, f"{r['n_success']}/{r['n_goals']}",
+                         sig(r["final_error_max"], 3) + at_stop(r)])
+    if not rows:
+        raise MissingResult("missing results file: results/any_robot/<robot>/reach_image_analytic_limits.json")
+    return markdown(["robot", "joint-limit weighting", "image goals within 2 px", "max final error (px)"], rows)
+
+
 #: the adaptation runs kept as files: (run, file under results/)
 ADAPT_ROBUST_ROWS = [
     ("mlp, 0.5 kg, seed 0, outlier gate on (default)", "robust/default/adapt_mlp_gate"),
@@ -583,6 +600,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_governor": block_any_robot_governor,
     "any_robot_speed": block_any_robot_speed,
     "any_robot_noisy": block_any_robot_noisy,
+    "any_robot_limits": block_any_robot_limits,
     "noisy_online": block_noisy_online,
     "noisy": block_noisy,
     "robust": block_robust,

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Regenerates results/any_robot/<robot>/reach_image_analytic_limits.json: the analytic-model image
+# goals (10 random, inside the image, 5 s, seed 0) with the image goal's joint-limit weighting on
+# (agent.image_limit_margin=0.2 rad, opt-in; torch_aif.inference.goals.ImageGoal), beside
+# reach_image_analytic.json (the same protocol without it, train/robots.py).
+# Runs go to runs/reach/ (ignored); an existing run directory is resumed: delete runs/reach/s11_*_lim.
+# ~15-25 min per run on 2 cores.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+source results/any_robot/common.sh
+for robot in panda arm3dof; do
+  RO=$(robot_override $robot)
+  python train/reach.py $RO predictor=analytic goal.kind=image goal.n_random=10 agent.image_limit_margin=0.2 \
+    figures=false progress=false name=s11_${robot}_image_lim
+  cp runs/reach/s11_${robot}_image_lim/metrics.json results/any_robot/$robot/reach_image_analytic_limits.json
+done
+python train/readme_tables.py
