@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 source results/any_robot/common.sh
-for robot in panda arm3dof; do
+for robot in panda arm3dof ur5; do
   RO=$(robot_override $robot)
   python train/reach.py $RO predictor=analytic goal.kind=image goal.n_random=10 agent.image_limit_margin=0.2 \
     figures=false progress=false name=s11_${robot}_image_lim
