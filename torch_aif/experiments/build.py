@@ -231,16 +231,17 @@ def _goal_caps(c, arm, scales=None):
     acceleration each joint's effort limit leaves after holding the arm against gravity, at its
     worst sampled configuration (``scaling.body_scales``; measured here when the run does not
     scale the config). A joint without a finite limit stays uncapped (``inf``)."""
+    def cap(values, fraction):
+        return [float(x) * fraction if math.isfinite(x) and x > 0 else math.inf for x in values]
+
     out = {}
     if c.goal_max_speed is None and c.goal_speed_fraction > 0:
-        v = arm.velocity_limit.detach().double().cpu() * float(c.goal_speed_fraction)
-        out["goal_max_speed"] = [float(x) if math.isfinite(x) and x > 0 else math.inf for x in v.tolist()]
+        out["goal_max_speed"] = cap(arm.velocity_limit.detach().double().cpu().tolist(), c.goal_speed_fraction)
     if c.goal_max_accel is None and c.goal_accel_fraction > 0:
         if scales is None:
             from .scaling import body_scales
             scales = body_scales(arm)
-        a = [x * float(c.goal_accel_fraction) for x in scales.qdd_max]
-        out["goal_max_accel"] = [float(x) if math.isfinite(x) and x > 0 else math.inf for x in a]
+        out["goal_max_accel"] = cap(scales.qdd_max, c.goal_accel_fraction)
     return dataclasses.replace(c, **out) if out else c
 
 

@@ -177,19 +177,18 @@ class AgentConfig(CountsChanges):
             bad("jvp", "must be 'forward' or 'reverse'")
         if self.divergence not in ("flag", "raise"):
             bad("divergence", "must be 'flag' or 'raise'")
-        if self.torque_limit is not None:
-            lim = list(self.torque_limit)
-            if len(lim) == 0 or not all(isinstance(x, (int, float)) and x > 0 for x in lim):
-                bad("torque_limit", "must be None or a non-empty list of positive numbers")
-        for name in ("goal_max_speed", "goal_max_accel"):
+        for name in PER_JOINT_LIMITS:
             lim = getattr(self, name)
             if lim is not None and (len(lim) == 0 or not all(
                     isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in lim)):
-                bad(name, "must be None or a non-empty list of numbers > 0 (inf = that joint uncapped)")
+                bad(name, "must be None or a non-empty list of numbers > 0"
+                    + ("" if name == "torque_limit" else " (inf = that joint uncapped)"))
         return self
 
 
 _SENSORY = ("q", "qd", "v", "vd")
+#: the AgentConfig fields that hold one value per joint (or one for all), None = no limit
+PER_JOINT_LIMITS = ("torque_limit", "goal_max_speed", "goal_max_accel")
 
 
 class AgentState(NamedTuple):
@@ -332,14 +331,12 @@ class ActiveInferenceAgent(nn.Module):
                     raise TypeError(f"{mname} has {p.dtype} parameters but mu0 is {mu0.dtype}; "
                                     f"cast the model with .to({mu0.dtype})")
                 break
-        for name in ("goal_max_speed", "goal_max_accel"):
-            cap = getattr(self.config, name)
-            if cap is not None and len(cap) not in (1, n):
-                raise ValueError(f"config.{name} has {len(cap)} entries, the arm has {n} joints")
+        for name in PER_JOINT_LIMITS:
+            lim = getattr(self.config, name)
+            if lim is not None and len(lim) not in (1, n):
+                raise ValueError(f"config.{name} has {len(lim)} entries, the arm has {n} joints")
         lim = self.config.torque_limit
         if lim is not None:
-            if len(lim) not in (1, n):
-                raise ValueError(f"config.torque_limit has {len(lim)} entries, the arm has {n} joints")
             self._limit = mu0.new_tensor(lim).expand(n).clone()
         else:
             self._limit = None
@@ -396,10 +393,7 @@ class ActiveInferenceAgent(nn.Module):
                     self._check_target("rest", rest, state.mu.shape[-1])
             goal = ImageGoal(v_star, form, prec, c.goal_kp, c.goal_kd, c.image_damping,
                              rest=rest, null_gain=c.image_null_gain, max_speed=c.goal_max_speed,
-                             max_accel=c.goal_max_accel,
-                             limits=None if limits is None else tuple(
-                                 [float(x) for x in torch.as_tensor(side, dtype=torch.float64).reshape(-1).tolist()] for side in limits),
-                             limit_margin=c.image_limit_margin)
+                             max_accel=c.goal_max_accel, limits=limits, limit_margin=c.image_limit_margin)
         if goal is None:
             self.goals = ()
             return

@@ -274,7 +274,7 @@ class ImageGoal(_Goal):
         super().__init__(target, form, precision, kp, kd, name, max_speed, max_accel)
         if not (float(limit_margin) >= 0) or float(limit_margin) == float("inf"):
             raise ValueError(f"image goal limit_margin must be finite and >= 0, got {limit_margin}")
-        if limits is not None:
+        if limits is not None:          # sequences or 1-D tensors: kept as exact Python floats
             lo, hi = (tuple(float(x) for x in side) for side in limits)
             if len(lo) != len(hi) or not all(a < b for a, b in zip(lo, hi)):
                 raise ValueError("image goal limits must be (q_lower, q_upper) of equal length with "

@@ -819,15 +819,13 @@ class Arm(nn.Module):
         if armature:
             M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
         rhs = tau.reshape(-1, n) - bias - damping * qd2
-        if jacobian == "tau":
-            qdd, J = _solve_with_inverse(torch.linalg.solve, M, rhs)
-            return qdd.reshape(*shape, n), J.reshape(*shape, n, n)
-        qdd = torch.linalg.solve(M, rhs)
         if not jacobian:
-            return qdd.reshape(*shape, n)
+            return torch.linalg.solve(M, rhs).reshape(*shape, n)
+        qdd, Minv = _solve_with_inverse(torch.linalg.solve, M, rhs)                        # one solve
+        if jacobian == "tau":
+            return qdd.reshape(*shape, n), Minv.reshape(*shape, n, n)
         d_q, d_qd = self._inverse_dynamics_derivatives(S, I6, rnea, qd2, qdd)
-        eye = torch.eye(n, dtype=M.dtype, device=M.device)
-        J = torch.linalg.solve(M, torch.cat([eye.expand_as(M), -d_q, -(d_qd + torch.diag(damping))], -1))
+        J = torch.cat([Minv, -Minv @ d_q, -Minv @ (d_qd + torch.diag(damping))], -1)
         return qdd.reshape(*shape, n), J.reshape(*shape, n, 3 * n)
 
     def _inverse_dynamics_derivatives(self, S, I6, rnea: "_RNEAPass", qd, qdd):
