@@ -3,7 +3,8 @@
 Models: 2-layer 64-unit tanh MLPs, ``g_v`` (n -> 2) and ``h`` (3n -> n), float32 (issue 4,
 "Benchmark"), for each ``n`` in ``--joints`` (default 2 and 7: the default arm and a Panda); or,
 ``--h inertial``, ``h`` = :class:`~torch_aif.learners.InertialPredictor` (its prior body) of each
-arm in ``--robots`` (zoo names or URDF paths; ``g_v`` stays the MLP). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
+arm in ``--robots`` (zoo names or URDF paths; ``g_v`` stays the MLP), or ``--h analytic``, the
+arm's own forward dynamics (:class:`~torch_aif.learners.analytic.AnalyticDynamics`). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
 and :class:`FastAgent` (the same ``agent_step`` compiled: traced + Inductor by default, or
 ``torch.compile`` with ``backend="dynamo"``). Default configuration:
 joint goal (attractor prior on ``mu2``), direct Gauss-Newton action path, torque limits.
@@ -17,10 +18,15 @@ load average. The machine is shared: compare rows of one run, not across runs. V
 ``eager_autograd``: the eager agent with ``h``'s own action Jacobian hidden
 (:class:`~torch_aif.learners.AutogradJacobian`: ``dh/da`` by autograd, as for a model that does
 not know it), against ``eager`` (the model's ``value_and_action_jacobian``, if it has one).
+Variant ``eager_autograd_belief``: the eager agent with ``h``'s input VJP hidden
+(:class:`~torch_aif.learners.AutogradBeliefGradient`: the belief gradient by autograd through
+``h`` inside ``torch.func.grad``, the route before issue 13; ``dh/da`` still the model's), against
+``eager`` (``h.value_and_input_vjp``: one evaluation and one closed-form VJP per step).
 
     python bench/bench_agent.py                       # eager vs compiled, batch 1 + sweep
     python bench/bench_agent.py --variants eager,compiled,inductor_blas,dynamo,skip_guards --batches ''
     python bench/bench_agent.py --h inertial --variants eager,eager_autograd --batches 32 --threads 1 --sweep-all
+    python bench/bench_agent.py --h inertial --variants eager,eager_autograd_belief --batches 32 --threads 1 --sweep-all
 """
 from __future__ import annotations
 
@@ -34,7 +40,8 @@ from torch import nn
 
 from torch_aif.inference import ActiveInferenceAgent, AgentConfig
 from torch_aif.inference.fast import DEFAULT_INDUCTOR_OPTIONS, FastAgent
-from torch_aif.learners import AutogradJacobian, InertialPredictor
+from torch_aif.learners import AutogradBeliefGradient, AutogradJacobian, InertialPredictor
+from torch_aif.learners.analytic import AnalyticDynamics
 
 DT = 1e-3
 
@@ -58,6 +65,8 @@ def make_agent(variant: str, g_v, h, cfg: AgentConfig):
         return ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
     if variant == "eager_autograd":
         return ActiveInferenceAgent(g_v=g_v, h=AutogradJacobian(h), config=cfg)
+    if variant == "eager_autograd_belief":
+        return ActiveInferenceAgent(g_v=g_v, h=AutogradBeliefGradient(h), config=cfg)
     dyn = {"backend": "dynamo"}
     settings = {
         "compiled": {},                                            # inductor backend
@@ -104,7 +113,7 @@ def load():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--variants", default="eager,compiled",
-                    help="comma list: eager, compiled, inductor_blas, inductor_cpp, inductor_heap, dynamo, "
+                    help="comma list: eager, eager_autograd, eager_autograd_belief, compiled, inductor_blas, inductor_cpp, inductor_heap, dynamo, "
                          "skip_guards, python_wrapper, compiled_dynamic, decompose_mm, "
                          "max_autotune, reduce_overhead")
     ap.add_argument("--sweep-variants", default=None,
@@ -119,9 +128,9 @@ def main(argv=None):
     ap.add_argument("--jvp", default="reverse", choices=("forward", "reverse"))
     ap.add_argument("--joints", default="2,7",
                     help="joint counts n for the batch-1 table (the sweep uses the first; --h mlp)")
-    ap.add_argument("--h", default="mlp", choices=("mlp", "inertial"), help="the dynamics model h")
+    ap.add_argument("--h", default="mlp", choices=("mlp", "inertial", "analytic"), help="the dynamics model h")
     ap.add_argument("--robots", default="tests/assets/arm3dof_skew.urdf,ur5,panda",
-                    help="arms for --h inertial (zoo names or URDF paths), in place of --joints")
+                    help="arms for --h inertial / analytic (zoo names or URDF paths), in place of --joints")
     ap.add_argument("--sweep-all", action="store_true",
                     help="run the throughput sweep for every model of the batch-1 table, not the first")
     args = ap.parse_args(argv)
@@ -146,7 +155,7 @@ def main(argv=None):
             if key not in arms:
                 arms[key] = load_arm(key)
             n = arms[key].n_dof
-            h = InertialPredictor(arms[key])
+            h = InertialPredictor(arms[key]) if args.h == "inertial" else AnalyticDynamics(arms[key])
         g_v = tanh_mlp(n, 2, seed=0)
         cfg = AgentConfig(torque_limit=[5.0] * n, jvp=args.jvp)
         q_star = torch.tensor([0.1 if j % 2 == 0 else -0.1 for j in range(n)])
@@ -155,10 +164,13 @@ def main(argv=None):
     def label(key):
         return str(key) if args.h == "mlp" else os.path.splitext(os.path.basename(key))[0]
 
+    import sys
+    print("$ python bench/bench_agent.py " + " ".join(sys.argv[1:] if argv is None else argv))
     print(f"torch {torch.__version__}, {os.cpu_count()} CPU cores, float32, jvp={args.jvp}, "
           f"batch-1 threads={args.threads1}, sweep threads={threads}, "
           f"{'cold compiles' if args.cold else 'Inductor cache as found'}, load avg {load()}")
-    h_desc = "h 3n-64-64-n tanh" if args.h == "mlp" else "h InertialPredictor (prior body) of the robot"
+    h_desc = {"mlp": "h 3n-64-64-n tanh", "inertial": "h InertialPredictor (prior body) of the robot",
+              "analytic": "h AnalyticDynamics (the robot's own forward dynamics)"}[args.h]
     print(f"models: g_v n-64-64-2 tanh, {h_desc}; config: attractor joint goal, direct "
           "Gauss-Newton action, torque limit 5 N m")
 
@@ -166,7 +178,7 @@ def main(argv=None):
     torch.set_num_threads(args.threads1)
     print("\n== batch 1, control loop (observation in, action out, every step) ==")
     print(f"medians of {args.repeats} interleaved repeats of {args.steps1} steps; 'best' = fastest repeat")
-    print(f"{'variant':18s} {'model':>14s} {'n':>3s} {'compile s':>9s} {'wall us/step':>13s} "
+    print(f"{'variant':21s} {'model':>14s} {'n':>3s} {'compile s':>9s} {'wall us/step':>13s} "
           f"{'cpu us/step':>12s} {'best us':>9s}")
     cells = [(v, k) for k in keys for v in variants]
     goals = {}
@@ -195,14 +207,14 @@ def main(argv=None):
         ratio = f"x{base / wall:.2f} vs {variants[0]}"
         if k != keys[0] and (v, keys[0]) in walls:
             ratio += f", {wall / walls[v, keys[0]]:.2f}x its {label(keys[0])} time"
-        print(f"{v:18s} {label(k):>14s} {dims[k]:3d} {compile_s[v, k]:9.1f} {wall * 1e6:13.1f} "
+        print(f"{v:21s} {label(k):>14s} {dims[k]:3d} {compile_s[v, k]:9.1f} {wall * 1e6:13.1f} "
               f"{cpu * 1e6:12.1f} {best * 1e6:9.1f}  {ratio}", flush=True)
     print(f"load avg {load()}")
 
     if batches:
         torch.set_num_threads(threads)
         print(f"\n== throughput, {threads} threads (agent-steps/s = batch * steps / wall time) ==")
-        print(f"{'variant':18s} {'model':>14s} {'batch':>6s} {'compile s':>9s} {'ms/step':>9s} "
+        print(f"{'variant':21s} {'model':>14s} {'batch':>6s} {'compile s':>9s} {'ms/step':>9s} "
               f"{'agent-steps/s':>14s} {'agent-steps/cpu-s':>18s}")
         for k in (keys if args.sweep_all else keys[:1]):
             n = dims[k]
@@ -222,7 +234,7 @@ def main(argv=None):
                     wall, cpu, _ = timed(lambda: control_loop(ag, B, steps, n), args.repeats)
                     walls[v] = wall
                     ratio = f"x{walls[sweep_variants[0]] / wall:.2f} vs {sweep_variants[0]}"
-                    print(f"{v:18s} {label(k):>14s} {B:6d} {c:9.1f} {wall * 1e3:9.3f} {B / wall:14.3e} "
+                    print(f"{v:21s} {label(k):>14s} {B:6d} {c:9.1f} {wall * 1e3:9.3f} {B / wall:14.3e} "
                           f"{B / cpu:18.3e}  {ratio}", flush=True)
         print(f"load avg {load()}")
 

@@ -385,8 +385,13 @@ def h_and_action_jacobian(h, action: Tensor, mu: Tensor, mu1: Tensor, mode: str 
 
 def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
                       prec: dict, goals: Sequence = (), jvp_mode: str = "reverse",
-                      huber: float = 0.0) -> dict:
+                      huber: float = 0.0, h_pred: Optional[Tensor] = None) -> dict:
     """The per-term energies ``dict name -> (...)`` for an already-cleaned :class:`SensorSample`.
+
+    ``h_pred (..., n)``: the dynamics model's prediction ``h(h_input(action, mu, mu1))`` when the
+    caller already has it (the dynamics term then reads it instead of calling ``h``: a gradient of
+    the terms has no part through ``h``; :func:`~torch_aif.inference.updates.belief_gradient`
+    adds that part itself).
 
     ``huber > 0``: the sensory terms (``q, qd, v, vd``) use the Huber energy of
     :func:`gaussian_energy` (robust to glitching sensors); the dynamics and goal terms stay
@@ -412,7 +417,9 @@ def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v,
     if use_v:
         terms["v"] = visual_position_term(v_pred, sample.v, prec["v"], sample.m_v, huber)
     if prec.get("h") is not None:
-        terms["h"] = dynamics_term(mu2, h(h_input(action, mu, mu1)), prec["h"])
+        if h_pred is None:
+            h_pred = h(h_input(action, mu, mu1))
+        terms["h"] = dynamics_term(mu2, h_pred, prec["h"])
     for goal in goals:
         terms[goal.name] = goal.energy(belief, g_v, jvp_mode)
     return terms

@@ -35,14 +35,41 @@ def belief_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h
     """``(dF/dmu~ as a Belief, F (...), terms)`` by one reverse-mode pass (``torch.func``).
 
     The batch elements are independent, so the gradient of ``sum(F)`` is the per-element gradient.
+
+    A dynamics model that gives its input VJP with its value (``h.value_and_input_vjp``,
+    :class:`~torch_aif.learners.base.KnownInputVJP`: the analytic ``h`` and the inertial learner)
+    is evaluated once, outside the reverse pass, and the dynamics term's part through ``h`` is
+    added from that product: with ``x = cat([a, mu, mu1])``, ``e_h = mu2 - h(x)`` and
+    ``r = P_h e_h (..., n)``,
+
+        dF_h/dmu = -(r^T dh/dx)[n:2n],   dF_h/dmu1 = -(r^T dh/dx)[2n:]
+
+    (``dF_h/dmu2 = r`` stays the reverse pass's, ``h(x)`` a constant there). The same numbers as
+    autograd through ``h`` (to rounding), without running the model's derivatives inside
+    ``torch.func.grad`` (for the inertial learner on the Panda at batch 1 most of the step's
+    time, ``bench/bench_agent.py --variants eager,eager_autograd_belief``). Every other model,
+    and any call whose ``action``, ``mu``, ``mu1`` differ in shape, takes autograd's route.
     """
+    mu, mu1, mu2 = belief
+    known = getattr(h, "value_and_input_vjp", None) if prec.get("h") is not None else None
+    if known is not None and not (action.shape == mu.shape == mu1.shape):
+        known = None
+    h_pred = vjp = None
+    if known is not None:
+        h_pred, vjp = known(h_input(action, mu, mu1))
+
     def total(b):
-        terms = free_energy_terms(Belief(*b), action, sample, g_v, h, prec, goals, jvp_mode, huber)
+        terms = free_energy_terms(Belief(*b), action, sample, g_v, h, prec, goals, jvp_mode, huber,
+                                  h_pred=h_pred)
         F = _total(terms, b[0])
         return F.sum(), (F, terms)
 
     grads, (F, terms) = torch.func.grad(total, has_aux=True)(tuple(belief))
-    return Belief(*grads), F, terms
+    if vjp is None:
+        return Belief(*grads), F, terms
+    n = mu.shape[-1]
+    gx = vjp(prec["h"] * (mu2 - h_pred))                                    # r^T dh/dx (..., 3n)
+    return Belief(grads[0] - gx[..., n:2 * n], grads[1] - gx[..., 2 * n:], grads[2]), F, terms
 
 
 def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, prec: dict,

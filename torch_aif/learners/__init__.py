@@ -17,7 +17,8 @@ import importlib
 import inspect
 
 from .analytic import AnalyticPredictor, analytic_g_v, analytic_h
-from .base import AutogradJacobian, KnownActionJacobian, Predictor, RunningNormalizer
+from .base import (AutogradBeliefGradient, AutogradJacobian, KnownActionJacobian, KnownInputVJP, Predictor,
+                   RunningNormalizer)
 from .inertial import InertialPredictor, inertial_h
 from .projective import ProjectivePredictor, projective_g_v
 from .mlp import MLPPredictor
@@ -83,7 +84,8 @@ def __getattr__(name):  # lazy access to the other helpers' learners
     raise AttributeError(f"module 'torch_aif.learners' has no attribute {name!r}")
 
 
-__all__ = ["Predictor", "RunningNormalizer", "KnownActionJacobian", "AutogradJacobian", "make_predictor", "predictor_class", "PREDICTOR_KINDS",
+__all__ = ["Predictor", "RunningNormalizer", "KnownActionJacobian", "KnownInputVJP", "AutogradJacobian",
+           "AutogradBeliefGradient", "make_predictor", "predictor_class", "PREDICTOR_KINDS",
            "MLPPredictor", "ReplayBuffer", "ExplorationStream", "held_out_trajectory", "AnalyticPredictor", "analytic_g_v", "analytic_h",
            "InertialPredictor", "inertial_h", "ProjectivePredictor", "projective_g_v",
            "GPPredictor", "LWPRPredictor"]

@@ -22,7 +22,7 @@ from typing import Callable
 import torch
 from torch import nn
 
-from .base import KnownActionJacobian, Predictor
+from .base import KnownActionJacobian, KnownInputVJP, Predictor
 
 
 class AnalyticPredictor(Predictor):
@@ -76,11 +76,13 @@ def analytic_g_v(arm, camera) -> AnalyticPredictor:
     return AnalyticPredictor(n, 2, fn, modules, name="g_v = camera.ee_pixels(arm, q)")
 
 
-class AnalyticDynamics(KnownActionJacobian, AnalyticPredictor):
+class AnalyticDynamics(KnownActionJacobian, KnownInputVJP, AnalyticPredictor):
     """Ground-truth ``h``: ``x = cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` by Eq. 22,
     ``qdd = M(q)^-1 (a - C(q, qd) qd - G(q) - beta qd)`` (``arm.forward_dynamics``), with its
     action Jacobian ``dh/da = M(q)^-1`` from the same Cholesky solve
-    (:class:`~torch_aif.learners.base.KnownActionJacobian`)."""
+    (:class:`~torch_aif.learners.base.KnownActionJacobian`) and its input VJP
+    ``g -> g^T dh/dx`` from the same kinematic pass (:class:`~torch_aif.learners.base.KnownInputVJP`,
+    ``arm.forward_dynamics_vjp``)."""
 
     def __init__(self, arm):
         n = _n_dof(arm)
@@ -93,6 +95,11 @@ class AnalyticDynamics(KnownActionJacobian, AnalyticPredictor):
 
     def _value_and_action_jacobian(self, x: torch.Tensor):
         return self._dynamics(x, jacobian="tau")
+
+    def _value_and_input_vjp(self, x: torch.Tensor):
+        n = self.out_features
+        y, vjp = self.models["arm"].forward_dynamics_vjp(x[:, n:2 * n], x[:, 2 * n:], x[:, :n])
+        return y, lambda g: torch.cat(vjp(g), -1)
 
 
 def analytic_h(arm) -> AnalyticDynamics:

@@ -222,6 +222,43 @@ class KnownActionJacobian:
         return y.reshape(*lead, n), J.reshape(*lead, n, n)
 
 
+class KnownInputVJP:
+    """Mixin of a :class:`Predictor` that gives its value with its vector-Jacobian product in the
+    input, ``g (..., d_out) -> g^T dy/dx (..., d_in)``, from one evaluation.
+
+    The agent's belief update needs ``h(x)`` and one such product per step, for the dynamics
+    term's cotangent ``g = P_h (mu2 - h(x))`` (:func:`torch_aif.inference.updates.belief_gradient`);
+    for a model with this mixin it calls :meth:`value_and_input_vjp` instead of running autograd
+    through the model inside ``torch.func.grad``. A subclass implements
+    ``_value_and_input_vjp(x2d (N, d_in)) -> (y (N, d_out), vjp)`` with ``vjp(g (N, d_out)) ->
+    (N, d_in)``, both with differentiable tensor operations (derivatives of the product are then
+    autograd's, exact to any order).
+    """
+
+    def value_and_input_vjp(self, x: torch.Tensor):
+        """``(y (..., d_out), vjp)`` for ``x (..., d_in)``, ``vjp(g (..., d_out)) -> g^T dy/dx (..., d_in)``."""
+        self._check_x(x)
+        lead, d_in, d_out = x.shape[:-1], self.in_features, self.out_features
+        y, vjp = self._value_and_input_vjp(x.reshape(-1, d_in))
+        return y.reshape(*lead, d_out), lambda g: vjp(g.expand(*lead, d_out).reshape(-1, d_out)).reshape(*lead, d_in)
+
+
+class AutogradBeliefGradient(nn.Module):
+    """``model`` with its input VJP (:class:`KnownInputVJP`) hidden and its action Jacobian
+    (:class:`KnownActionJacobian`) kept: the agent's belief gradient then runs autograd through
+    ``model`` (the route before issue 13), its action step is unchanged; for comparing the two
+    routes (tests, ``bench/bench_agent.py``, variant ``eager_autograd_belief``)."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+        if hasattr(model, "value_and_action_jacobian"):
+            self.value_and_action_jacobian = model.value_and_action_jacobian
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x)
+
+
 class AutogradJacobian(nn.Module):
     """``model`` with its own Jacobian hidden: ``forward`` is ``model``'s, and the agent gets every
     derivative by autograd (the route of a model without :class:`KnownActionJacobian`); for

@@ -35,8 +35,12 @@ asks for every step, is analytic (:meth:`torch_aif.robot.Arm.forward_dynamics_wi
 ``jacobian=True``: ``M^-1 [1, -dID/dq, -(dID/dqd + diag beta)]`` from the RNEA's derivatives),
 and autograd uses it (:class:`_KnownJacobian`) instead of pulling each output back through the
 dynamics' graph: forward + Jacobian at batch 1 ~0.4x the time of plain autograd
-(``bench/bench_inertial_stream.py``). The agent's Gauss-Newton action step needs only
-``dh/da = (M_phi + armature I)^-1``, which the predictor gives with the prediction
+(``bench/bench_inertial_stream.py``). The agent's belief update needs only one product
+``g^T d qdd / dx`` per step, which the predictor gives with the prediction, from the same
+kinematic pass and without autograd (:class:`~torch_aif.learners.base.KnownInputVJP`:
+``lam = (M_phi + armature 1)^-T g``, ``(lam, -lam^T dID/dq, -(lam^T dID/dqd + beta lam))``,
+:meth:`torch_aif.robot.Arm.forward_dynamics_with_vjp`). The agent's Gauss-Newton action step
+needs only ``dh/da = (M_phi + armature I)^-1``, which the predictor gives with the prediction
 (:class:`~torch_aif.learners.base.KnownActionJacobian`: one LU solve with the right-hand sides
 ``[a - b_phi - beta qd, I]``, no derivative of the dynamics at all).
 
@@ -65,7 +69,7 @@ from __future__ import annotations
 
 import torch
 
-from .base import KnownActionJacobian
+from .base import KnownActionJacobian, KnownInputVJP
 from .kinematic import KinematicPredictor
 
 
@@ -78,22 +82,24 @@ class _KnownJacobian(torch.autograd.Function):
     (analytically; ``c``: constants such as the estimate, saved and version-checked like any
     input autograd keeps): the gradient is ``g -> g J`` and the forward-mode tangent ``J t``,
     instead of a pass back through ``value``'s graph per output (what the input Jacobian costs at
-    batch 1). ``J`` is computed at the first backward; without a graph of the gradient (plain
-    ``backward``) it is kept for the next ones (``torch.autograd.functional.jacobian`` runs one
-    per output), with one (``create_graph``, ``torch.func`` transforms) it is recomputed
-    differentiably, so higher derivatives come from autograd through ``jacobian``. No gradient
-    for ``c``. The vmap rule is generated (``torch.func.vmap`` over the VJP, as
-    ``model_jacobian`` does)."""
+    batch 1). Without a graph of the gradient (plain ``backward``) and with ``value_and_vjp``
+    given (``(x, c) -> (y, vjp)``, ``vjp(g (N, m)) -> g J (N, k)``), the product is computed
+    without forming ``J``, and ``vjp`` (the evaluation it closes over) is kept for the next
+    backward on the same graph (``torch.autograd.functional.jacobian`` runs one per output);
+    without ``value_and_vjp`` ``J`` is computed once and kept. With a graph of the gradient
+    (``create_graph``, ``torch.func`` transforms) ``J`` is recomputed differentiably, so higher
+    derivatives come from autograd through ``jacobian``. No gradient for ``c``. The vmap rule is
+    generated (``torch.func.vmap`` over the VJP, as ``model_jacobian`` does)."""
 
     generate_vmap_rule = True
 
     @staticmethod
-    def forward(x, c, value, jacobian):
+    def forward(x, c, value, jacobian, value_and_vjp=None):
         return value(x, c).clone()          # a fresh tensor (forward AD refuses a view here)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        x, c, _, ctx.jacobian = inputs
+        x, c, _, ctx.jacobian, ctx.value_and_vjp = inputs
         ctx.kept = None
         ctx.save_for_backward(x, c)
         ctx.save_for_forward(x, c)
@@ -104,10 +110,14 @@ class _KnownJacobian(torch.autograd.Function):
         if torch.is_grad_enabled():
             J = ctx.jacobian(x, c)
         else:
+            if ctx.value_and_vjp is not None:    # the product alone, no J
+                if ctx.kept is None:
+                    ctx.kept = ctx.value_and_vjp(x, c)[1]
+                return ctx.kept(g), None, None, None, None
             if ctx.kept is None:
                 ctx.kept = ctx.jacobian(x, c)
             J = ctx.kept
-        return (g.unsqueeze(-2) @ J).squeeze(-2), None, None, None
+        return (g.unsqueeze(-2) @ J).squeeze(-2), None, None, None, None
 
     @staticmethod
     def jvp(ctx, t, *_):
@@ -115,7 +125,7 @@ class _KnownJacobian(torch.autograd.Function):
         return (ctx.jacobian(x, c) * t.unsqueeze(-2)).sum(-1)
 
 
-class InertialPredictor(KnownActionJacobian, KinematicPredictor):
+class InertialPredictor(KnownActionJacobian, KnownInputVJP, KinematicPredictor):
     """``h``: ``cat([a, q, qd]) (..., 3n) -> qdd (..., n)`` with learned inertial parameters.
 
     Args:
@@ -179,7 +189,7 @@ class InertialPredictor(KnownActionJacobian, KinematicPredictor):
     # ------------------------------------------------------------------ forward
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() and x.requires_grad:     # autograd may ask for dqdd/dx
-            return _KnownJacobian.apply(x, self.phi, self._qdd, self._qdd_jacobian)
+            return _KnownJacobian.apply(x, self.phi, self._qdd, self._qdd_jacobian, self._qdd_value_and_vjp)
         return self._qdd(x, self.phi)
 
     def _qdd(self, x: torch.Tensor, phi: torch.Tensor, jacobian: bool | str = False):
@@ -194,6 +204,23 @@ class InertialPredictor(KnownActionJacobian, KinematicPredictor):
 
     def _qdd_jacobian(self, x: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
         return self._qdd(x, phi, jacobian=True)[1]
+
+    def _qdd_value_and_vjp(self, x: torch.Tensor, phi: torch.Tensor):
+        """``(qdd (N, n), vjp)`` for ``x (N, 3n)``: ``vjp(g (N, n)) -> g^T d qdd / dx (N, 3n)``
+        (:meth:`torch_aif.robot.Arm.forward_dynamics_with_vjp`: ``lam = (M_phi + armature 1)^-T g``,
+        ``(lam, -lam^T dID/dq, -(lam^T dID/dqd + beta lam))``, no ``(n, 3n)`` Jacobian)."""
+        n = self.n
+        a, q, qd = x.split(n, -1)
+        phi = phi.to(x.dtype)
+        y, vjp = self.kinematics.forward_dynamics_with_vjp(phi[:10 * n].reshape(n, 10), phi[10 * n:], q, qd, a,
+                                                           armature=self.armature)
+        return y, lambda g: torch.cat(vjp(g), -1)
+
+    def _value_and_input_vjp(self, x: torch.Tensor):
+        """``(qdd (N, n), vjp)``, ``vjp(g (N, n)) -> g^T d qdd / dx (N, 3n)``, from one kinematic
+        pass (:class:`~torch_aif.learners.base.KnownInputVJP`; what the agent's belief update
+        asks for every step)."""
+        return self._qdd_value_and_vjp(x, self.phi)
 
     def _value_and_action_jacobian(self, x: torch.Tensor):
         """``(qdd (N, n), dh/da = (M_phi(q) + armature 1)^-1 (N, n, n))`` for ``x (N, 3n)``: one

@@ -874,6 +874,105 @@ class Arm(nn.Module):
         E = (SxS * F.transpose(1, 2).unsqueeze(1)).sum(2) * self._tril.reshape(n, n).T     # (N, m, i)
         return (D[:, 0] + E).transpose(1, 2), D[:, 1].transpose(1, 2)
 
+    def _inverse_dynamics_vjp(self, S, I6, rnea: "_RNEAPass", qd, qdd, lam):
+        """``lam^T d ID / d q`` and ``lam^T d ID / d qd`` (N, n) of ``ID = M(q) qdd + C(q, qd) qd
+        + G(q)`` at fixed ``qdd (N, n)``, for ``lam (N, n)``: the gradient of the scalar
+        ``phi = lam . ID``, without forming ``d ID / d(q, qd)`` (N, n, n) as
+        :meth:`_inverse_dynamics_derivatives` does (same RNEA pass at ``qdd = 0``, reference
+        coordinates).
+
+        With ``U_k = sum_{i <= k} lam_i S_i`` (the velocity of body ``k`` if the joints moved at the
+        rates ``lam``), ``phi = sum_k U_k . f_k``, ``f_k = I_k A_k + V_k x* I_k V_k``. Each
+        ``U_k . f_k`` is invariant when everything it is built from moves rigidly together, and
+        joint ``m`` moves only what is attached to the bodies ``k >= m`` (not the parent's
+        ``V^p_m``, ``A^p_m``, ``U^p_m = U_m - lam_m S_m``, nor gravity), so (``w_m = S_m x V^p_m``)
+
+            d phi / d q_m  = -[(S_m x A^p_m - w_m x V^p_m) . Qs_m + w_m . Ks_m + (S_m x U^p_m) . F_m]
+            d phi / d qd_m = S_m . Ks_m - 2 w_m . Qs_m
+
+        with the suffix sums over the bodies ``k >= m`` of ``F`` (``f_k``), ``Qs`` (``Q_k = I_k U_k``)
+        and ``Ks`` (``K_k = V_k x* Q_k + d(U_k . V_k x* I_k V_k) / d V_k``
+        ``= -crm(V_k)^T Q_k + crm(U_k)^T I_k V_k - I_k (V_k x U_k)``). One pass of (N, n, 6)
+        tensors: the same numbers as ``lam^T`` times the full derivatives (to rounding).
+        """
+        crm = lambda x: (x @ self._crm_map).unflatten(-1, (6, 6))                         # noqa: E731
+        mv = lambda m, v: (m * v.unsqueeze(-2)).sum(-1)              # m v, broadcast   # noqa: E731
+        mtv = lambda m, v: (m * v.unsqueeze(-1)).sum(-2)             # m^T v            # noqa: E731
+        Sqdd, Slam = S * qdd.unsqueeze(-1), S * lam.unsqueeze(-1)
+        A = rnea.A + Sqdd.cumsum(-2)                                                       # (N, k, 6)
+        f = mv(I6, A) - mtv(rnea.CV, rnea.IV)                                              # f_k
+        U = Slam.cumsum(-2)
+        Q = mv(I6, U)                                                                       # I_k U_k
+        K = mtv(crm(U), rnea.IV) - mv(I6, mv(rnea.CV, U)) - mtv(rnea.CV, Q)
+        Fs, Qs, Ks = torch.stack([f, Q, K], 1).flip(-2).cumsum(-2).flip(-2).unbind(1)       # sums over k >= m
+        Vp = rnea.V - S * qd.unsqueeze(-1)                                                  # (N, m, 6)
+        Ap = A - Sqdd - rnea.c
+        CS = crm(S)
+        w = mv(CS, Vp)                                                                      # S_m x V^p_m
+        d_q = -((mv(CS, Ap) - mv(crm(w), Vp)) * Qs + w * Ks + mv(CS, U - Slam) * Fs).sum(-1)
+        d_qd = (S * Ks - 2 * w * Qs).sum(-1)
+        return d_q, d_qd
+
+    def _vjp_of_solution(self, S, I6, rnea, M, solve, damping, qd, qdd, shape):
+        """The VJP of ``qdd = M^-1 (tau - ID_0(q, qd) - damping qd)`` (flat ``(N, n)`` pieces of
+        one kinematic pass; ``solve(A, b)`` the solver of the forward): ``g (..., n) ->
+        (g_tau, g_q, g_qd)``, each (..., n), with ``lam = M^-T g``:
+
+            g^T d qdd / d(tau, q, qd) = (lam, -lam^T d ID / d q, -(lam^T d ID / d qd + damping lam))
+
+        (:meth:`_inverse_dynamics_vjp`; ``ID`` at the solution ``qdd``)."""
+        n = qd.shape[-1]
+
+        def vjp(g):
+            lam = solve(M.transpose(-1, -2), g.expand(*shape, n).reshape(-1, n))
+            d_q, d_qd = self._inverse_dynamics_vjp(S, I6, rnea, qd, qdd, lam)
+            return tuple(t.reshape(*shape, n) for t in (lam, -d_q, -(d_qd + damping * lam)))
+        return vjp
+
+    def forward_dynamics_vjp(self, q, qd, tau):
+        """``(qdd, vjp)``: :meth:`forward_dynamics` ``qdd (..., n)`` (the same operations, the same
+        numbers) and its vector-Jacobian product ``vjp(g (..., n)) -> (g_tau, g_q, g_qd)``, each
+        (..., n), ``= g^T d qdd / d(tau, q, qd)`` by :meth:`_vjp_of_solution` (one more Cholesky
+        solve and one pass over the bodies, no ``(n, 3n)`` Jacobian), from the forward's
+        kinematic pass. Differentiable like the forward (plain tensor operations)."""
+        q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
+        n, shape = self.n_dof, q.shape[:-1]
+        k = self._dyn_consts()
+        qd2 = qd.reshape(-1, n)
+        T, S, z, o, c = self._fast_geometry(q.reshape(-1, n), k["sel"])
+        M = self._crba_core(T, z, o, c, k)
+        I6 = self._spatial_inertias(T, k["J"])
+        rnea = self._body_forces(S, I6, qd2, None, k["a0"], self._crm_map)
+        bias = (S * rnea.f.flip(-2).cumsum(-2).flip(-2)).sum(-1)                           # as _rnea_core
+        qdd = _spd_solve(M, tau.reshape(-1, n) - bias - self.damping * qd2)
+        vjp = self._vjp_of_solution(S, I6, rnea, M, _spd_solve, self.damping, qd2, qdd, shape)
+        return qdd.reshape(*shape, n), vjp
+
+    def forward_dynamics_with_vjp(self, theta: torch.Tensor, damping: torch.Tensor, q, qd, tau,
+                                  armature: float = 0.0):
+        """``(qdd, vjp)``: :meth:`forward_dynamics_with` ``qdd (..., n)`` (the same operations, the
+        same numbers) and ``vjp(g (..., n)) -> (g_tau, g_q, g_qd)``, each (..., n),
+        ``= g^T d qdd / d(tau, q, qd)``:
+
+            lam = (M + armature 1)^-T g,
+            g^T J = (lam, -lam^T d ID / d q, -(lam^T d ID / d qd + damping lam))
+
+        from the forward's kinematic pass, one more LU solve and one pass over the bodies
+        (:meth:`_inverse_dynamics_vjp`), instead of the ``(n, 3n)`` Jacobian ``J`` of
+        ``jacobian=True`` (what a belief update needs: one cotangent per step).
+        Differentiable like the forward (plain tensor operations)."""
+        theta = self._check_theta(theta)
+        damping = damping.to(dtype=self.dtype, device=self.device)
+        q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
+        n, shape = self.n_dof, q.shape[:-1]
+        q2, qd2 = q.reshape(-1, n), qd.reshape(-1, n)
+        S, I6, rnea, M, bias = self._dynamics_with(theta, q2, qd2)
+        if armature:
+            M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
+        qdd = torch.linalg.solve(M, tau.reshape(-1, n) - bias - damping * qd2)
+        vjp = self._vjp_of_solution(S, I6, rnea, M, torch.linalg.solve, damping, qd2, qdd, shape)
+        return qdd.reshape(*shape, n), vjp
+
     def kinetic_energy(self, q, qd) -> torch.Tensor:
         """``T = 1/2 sum_k V_k^T I_k V_k`` (= ``1/2 qd^T M qd``): (..., n) x2 -> (...,)."""
         q, qd = self._broadcast(q=q, qd=qd)
