@@ -138,6 +138,35 @@ def test_finite_positive_on_every_body(name):
     assert cfg.goal_kd / math.sqrt(cfg.goal_kp) == pytest.approx(base.goal_kd / math.sqrt(base.goal_kp))
     assert cfg.p_h * s.h_stiffness <= base.p_h * REFERENCE["h_stiffness"] * (1 + 1e-9)
     assert cfg.p_v * s.pixel_scale ** 2 == pytest.approx(base.p_v * REFERENCE["pixel_scale"] ** 2)
+    # the noise-free encoder precisions are kept; the noisy preset's correct the belief at least
+    # as fast, relative to the body's S^(1/4), as on the default arm
+    assert (cfg.p_q, cfg.p_qd) == (base.p_q, base.p_qd)
+    noisy0 = AgentConfig.for_noise()
+    noisy = scaled_agent_config(noisy0, s)
+    for k in ("p_q", "p_qd"):
+        rate, rate_ref = getattr(noisy, k) / s.h_stiffness ** 0.25, getattr(noisy0, k) / REFERENCE["h_stiffness"] ** 0.25
+        assert rate >= rate_ref * (1 - 1e-9) or getattr(noisy, k) == getattr(base, k), (name, k)
+        assert getattr(noisy0, k) <= getattr(noisy, k) <= getattr(base, k), (name, k)
+
+
+def test_encoder_precisions_raised_only_below_the_noise_free_defaults(default_world):
+    """``f_s = (S / S_ref)^(1/4)`` raises a low encoder precision (a noisy preset) up to the
+    noise-free default, never lowers one and never raises one at or above the default."""
+    arm, cam = default_world
+    s = dataclasses.replace(body_scales(arm, cam, n_samples=64, seed=0), h_stiffness=16 * REFERENCE["h_stiffness"])
+    assert scale_factors(s)["f_s"] == pytest.approx(2.0)
+    base = AgentConfig()
+    cases = [((20.0, 20.0), (40.0, 40.0)),          # noisy preset: x2
+             ((300.0, 150.0), (400.0, 200.0)),      # x2, capped at the noise-free defaults
+             ((1000.0, 500.0), (1000.0, 500.0)),    # above the defaults: kept
+             ((0.0, 5.0), (0.0, 10.0))]             # an encoder term that is off stays off
+    for (pq, pqd), want in cases:
+        out = scaled_agent_config(dataclasses.replace(base, p_q=pq, p_qd=pqd), s)
+        assert (out.p_q, out.p_qd) == pytest.approx(want), (pq, pqd)
+    # a softer body than the default arm (S < S_ref) keeps them
+    soft = dataclasses.replace(s, h_stiffness=REFERENCE["h_stiffness"] / 10)
+    assert scale_factors(soft)["f_s"] == 1.0
+    assert scaled_agent_config(AgentConfig.for_noise(), soft).p_q == AgentConfig.for_noise().p_q
 
 
 def test_deterministic_and_json(default_world):

@@ -208,6 +208,12 @@ def test_paper_tiny(tmp_path, learned):
         assert (d / png).is_file(), png
     assert {"learn_nmse_h", "perceive_rmse_q", "reach_joint_success", "reach_image_success"} <= m.keys()
     assert (d / "results.md").read_text().startswith("| quantity | value |")
+    # each success fraction is over the trials its *_n counts (the paper's goal, arm 0, is
+    # reach_fig6_*: not among the random joint goals)
+    joint = json.loads((d / "reach_joint" / "metrics.json").read_text())
+    assert (m["reach_joint_n"], joint["n_goals"]) == (1, 2)
+    assert m["reach_joint_success"] * m["reach_joint_n"] == joint["n_success"] - int(m["reach_fig6_success"])
+    assert m["reach_image_n"] == 1
 
 
 @pytest.mark.slow

@@ -63,8 +63,9 @@ def run_paper(cfg, run_dir=None) -> dict:
         "perceive_free_nrmse_qdd": per_m["free_nrmse_qdd"], "perceive_free_fraction": per_m["free_fraction"],
         "reach_fig6_error": stages["reach_joint"]["final_errors"][0],
         "reach_fig6_success": stages["reach_joint"]["final_errors"][0] < stages["reach_joint"]["tolerance"],
+        # over the random joint goals only (arm 0, the paper's goal, is reach_fig6_*): their count
         "reach_joint_success": stages["reach_joint"].get("random_success_fraction", float("nan")),
-        "reach_joint_n": stages["reach_joint"]["n_goals"],
+        "reach_joint_n": stages["reach_joint"]["n_goals"] - 1,
     }
     if "reach_image" in stages:
         metrics["reach_image_success"] = stages["reach_image"]["success_fraction"]

@@ -53,11 +53,30 @@ arm's measurement, :data:`REFERENCE`):
   precision of vision as on the default arm). No camera: unchanged.
 * ``gn_damping = gn_damping0 min(1, rho_ref / rho)`` (the heaviest direction's step is slowed no
   more than on the default arm).
+* ``f_s = max(1, (S / S_ref)^(1/4))``: ``p_q = max(p_q0, min(f_s p_q0, p_q_dflt))`` and the same
+  for ``p_qd`` (``p_q_dflt, p_qd_dflt`` = ``AgentConfig()``'s 400 and 200, the noise-free values).
+  The encoder terms correct the belief at the rates ``k0 p_q`` and ``k1 p_qd`` [1/s], while a belief
+  error ``e`` makes the action that realizes ``mu2`` wrong by an acceleration of about
+  ``sigma_max(dh/dq) e``, whose own rate is ``S^(1/4) = sqrt(sigma_max(dh/dq))`` [1/s]. When the
+  correction is too slow the arm runs away from the belief: measured on the Panda with the noisy
+  preset (``agent=noisy``, ``p_q = p_qd = 20``: correction rates of 20 /s against the Panda's
+  ``S^(1/4) = 33`` /s; the default arm's is 9.4 /s), the belief's velocity in the nearly massless, gravity-free
+  direction of two nearly aligned joint axes (joints 1 and 3 at ``q_2 ~ 0``) fell behind the arm's
+  from 0.06 to 1.5 rad/s within 0.8 s, noise-free sensors included (so it is the low precisions,
+  not the noise), and the arm was lost. The factor keeps the products ``k0 p_q / S^(1/4)`` and
+  ``k1 p_qd / S^(1/4)`` at least at their default-arm values, but only raises a precision that is
+  below the noise-free default (a noisy preset), never beyond it, and never lowers one: the
+  noise-free defaults already track every body tried (the Panda 21/21 joint goals with them), and
+  on the default arm (``f_s = 1``) every value is kept. Panda, the 8 goals of its noisy run that
+  contain its 6 misses (analytic models, seed 0; a diagnostic script, not kept): 3/8 within 0.01
+  rad with ``p_q = p_qd = 20``, 6/8 with 70 (this rule: ``f_s = 3.47``), 6/8 with 100, 7/8 with 240;
+  with sensor noise off and the same precisions 3/8 (the arm lost as with noise).
 * ``torque_limit``: the body's effort limits (when the base config has none and all are finite).
 
 Kept: ``goal_kp, goal_kd`` (see ``accel_ratio``), ``goal_ki, goal_i_band, goal_i_max`` (1/s and
-rad: the goal's own dynamics, not the body's); ``p_q, p_qd`` (rad units: they describe the
-encoders, not the body); ``k0, k1`` (the sensor terms' stiffness ``dt k0 p_q`` does not depend on
+rad: the goal's own dynamics, not the body's); ``p_q, p_qd`` at or above the noise-free
+defaults (rad units: they describe the encoders, not the body; only ``f_s`` above raises lower
+ones); ``k0, k1`` (the sensor terms' stiffness ``dt k0 p_q`` does not depend on
 the body); ``image_damping`` (already relative to ``tr(J J^T) / 2``); ``dt`` and the numerics (the
 rule assumes the base config's ``dt``, 1 ms: the stability products scale with ``dt``).
 ``AgentConfig`` holds scalar precisions and the rule needs none per joint: each factor is
@@ -165,12 +184,21 @@ def body_scales(arm, camera=None, n_samples: int = 1024, seed: int = 0) -> BodyS
 
 
 def scale_factors(scales: BodyScales, reference: Optional[dict] = None) -> dict:
-    """The dimensionless factors of the rule: ``f_h, f_v, f_damp`` (module docstring)."""
+    """The dimensionless factors of the rule: ``f_h, f_v, f_damp, f_s`` (module docstring)."""
     ref = REFERENCE if reference is None else reference
     f_h = min(1.0, ref["h_stiffness"] / scales.h_stiffness) if scales.h_stiffness > 0 else 1.0
     f_v = 1.0 if scales.pixel_scale is None else (ref["pixel_scale"] / scales.pixel_scale) ** 2
     f_damp = min(1.0, ref["gn_ratio"] / scales.gn_ratio)
-    return dict(f_h=f_h, f_v=f_v, f_damp=f_damp)
+    f_s = max(1.0, (scales.h_stiffness / ref["h_stiffness"]) ** 0.25)
+    return dict(f_h=f_h, f_v=f_v, f_damp=f_damp, f_s=f_s)
+
+
+_NOISE_FREE = AgentConfig()
+
+
+def _raised(p0: float, f: float, cap: float) -> float:
+    """``max(p0, min(f p0, cap))``: ``p0`` raised by ``f >= 1`` up to ``cap``, never lowered."""
+    return max(p0, min(f * p0, cap))
 
 
 def scaled_agent_config(config: Optional[AgentConfig] = None, scales: BodyScales = None,
@@ -187,6 +215,7 @@ def scaled_agent_config(config: Optional[AgentConfig] = None, scales: BodyScales
         k2=c.k2 / f["f_h"], gn_gain=c.gn_gain / f["f_h"],
         p_v=c.p_v * f["f_v"], p_vd=c.p_vd * f["f_v"],
         gn_damping=c.gn_damping * f["f_damp"],
+        p_q=_raised(c.p_q, f["f_s"], _NOISE_FREE.p_q), p_qd=_raised(c.p_qd, f["f_s"], _NOISE_FREE.p_qd),
     )
     if c.torque_limit is None and all(math.isfinite(x) for x in scales.effort):
         out["torque_limit"] = list(scales.effort)
