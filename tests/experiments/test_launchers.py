@@ -2,8 +2,10 @@
 
 Most tests drive the real command line (``cli.main``) with a tiny fake experiment, ``fake_run``
 (composed from the ``reach`` config, written through ``runs.Run`` like the real experiments, no
-simulation); one compares the parallel and the sequential launcher on the real ``reach``.
+simulation); one compares the parallel and the sequential launcher on the real ``reach``. The
+``launcher=ray`` tests start a local Ray (the launcher's own, or one ``ray.init`` here).
 """
+import contextlib
 import csv
 import json
 import math
@@ -13,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from torch_aif.experiments import cli, stats
-from torch_aif.experiments.launchers import parse_launcher, LocalLauncher, SlurmLauncher
+from torch_aif.experiments import launchers
+from torch_aif.experiments.launchers import parse_launcher, LocalLauncher, RayLauncher, SlurmLauncher
 
 from .conftest import TINY
 
@@ -31,6 +34,13 @@ def fake_run(cfg):
     return run.finish({"x": x, "resumed": resumed, "pid": os.getpid(), "seed": cfg.seed,
                        "trial_success": (cfg.seed % 2) / 2, "trial_n": 2, "flag_success": cfg.seed % 2 == 0},
                       None)
+
+
+def crash_run(cfg):
+    """fake_run, but the job of seed 13 kills its own process (a worker lost outside execute)."""
+    if cfg.seed == 13:
+        os._exit(3)
+    return fake_run(cfg)
 
 
 def _sweep(tmp, *args, fn=fake_run, experiment="reach", name=None):
@@ -97,6 +107,106 @@ def test_submitit_local_executor_gives_the_same_results(tmp_path):
     assert (sub / ".submitit").is_dir()
     job = sub / "seed=1"
     assert (job / "metrics.json").is_file() and "launcher" not in (job / "config.yaml").read_text()
+
+
+@pytest.mark.slow
+def test_ray_gives_the_same_results_and_shuts_down_its_ray(tmp_path, capsys):
+    import ray
+    assert not ray.is_initialized()
+    args = ["-m", "seed=0,1,2"]
+    assert _sweep(tmp_path / "ref", *args, "launcher.n_jobs=1") == 0
+    assert _sweep(tmp_path / "ray", *args, "launcher=ray") == 0
+    assert "launcher=ray, address=a new local Ray, num_cpus=1 per job" in capsys.readouterr().err
+    assert not ray.is_initialized()                                   # the Ray it started is shut down
+    ref = (tmp_path / "ref" / "reach" / "sweep")
+    sub = (tmp_path / "ray" / "reach" / "sweep")
+    assert _strip_times(_rows(sub / "results.csv")) == _strip_times(_rows(ref / "results.csv"))
+    assert {int(r["pid"]) for r in _rows(sub / "results.csv")}.isdisjoint({os.getpid()})
+    s_ref, s_sub = _rows(ref / "results_summary.csv"), _rows(sub / "results_summary.csv")
+    drop = ("wall_time_s", "pid")
+    assert [r for r in s_sub if r["metric"] not in drop] == [r for r in s_ref if r["metric"] not in drop]
+    for s in (0, 1, 2):                        # the same run directory (out_dir aside) and metrics
+        cr, cs = ((d / f"seed={s}" / "config.yaml").read_text() for d in (ref, sub))
+        assert cs.replace(str(tmp_path / "ray"), "") == cr.replace(str(tmp_path / "ref"), "")
+        assert "launcher" not in cs
+        mr, ms = (json.loads((d / f"seed={s}" / "metrics.json").read_text()) for d in (ref, sub))
+        assert {k: v for k, v in ms.items() if k not in ("wall_time_s", "pid", "run_dir")} == \
+            {k: v for k, v in mr.items() if k not in ("wall_time_s", "pid", "run_dir")}
+
+
+@pytest.fixture
+def ray_here():
+    """A Ray initialised in this process (2 CPUs): the launcher uses it and leaves it running."""
+    import ray
+    ray.init(address="local", num_cpus=2, include_dashboard=False)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_a_failing_job_is_reported_and_the_rerun_skips_finished_jobs(tmp_path, capsys, ray_here):
+    args = ["-m", "seed=0,13,2", "launcher=ray"]
+    assert _sweep(tmp_path, *args) == 1
+    err = capsys.readouterr().err
+    sweep = tmp_path / "reach" / "sweep"
+    assert "[2/3] seed=13: failed: RuntimeError: boom at seed 13" in err and "second line" not in err
+    assert "[1/3] seed=0: done" in err and "[3/3] seed=2: done" in err
+    assert "Traceback" in (sweep / "seed=13" / "error.txt").read_text()
+    assert [r["status"] for r in _rows(sweep / "results.csv")] == ["ok", "failed", "ok"]
+    assert ray_here.is_initialized()                                  # a Ray it did not start: left running
+    mtimes = {s: (sweep / f"seed={s}" / "metrics.json").stat().st_mtime_ns for s in (0, 2)}
+    (sweep / "seed=13" / "fixed").touch()
+    assert _sweep(tmp_path, *args) == 0
+    err = capsys.readouterr().err
+    assert "[1/3] seed=0: skipped (done)" in err and "[3/3] seed=2: skipped (done)" in err
+    assert "launching 1 of 3 jobs with launcher=ray" in err and "[2/3] seed=13: done" in err
+    assert {s: (sweep / f"seed={s}" / "metrics.json").stat().st_mtime_ns for s in (0, 2)} == mtimes
+    rows = _rows(sweep / "results.csv")
+    assert [r["status"] for r in rows] == ["ok"] * 3 and rows[1]["resumed"] == "True"
+    # a worker that dies outside execute: that job is reported (not retried), the others finish
+    assert _sweep(tmp_path / "crash", "-m", "seed=0,13,2", "launcher=ray", fn=crash_run) == 1
+    err = capsys.readouterr().err
+    assert "[2/3] seed=13: failed: ray task: WorkerCrashedError: The worker died unexpectedly" in err
+    assert "[1/3] seed=0: done" in err and "[3/3] seed=2: done" in err
+
+
+def test_ray_without_a_cluster_to_join_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    # ray.init(address="auto") raises this ConnectionError (ray 2.61) where no cluster runs; it is
+    # raised here by a stand-in, so that the test never joins a cluster running on this machine
+    import ray
+
+    def no_cluster(address=None, **kwargs):
+        assert address == "auto"
+        raise ConnectionError("Could not find any running Ray instance. Please specify the one to connect to "
+                              "by setting `--address` flag or `RAY_ADDRESS` environment variable.")
+    monkeypatch.setattr(ray, "init", no_cluster)
+    assert not ray.is_initialized()
+    assert _sweep(tmp_path, "-m", "seed=0,1", "launcher=ray", "launcher.address=auto") == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err == ("error: launcher.address: cannot join the Ray cluster at 'auto' (ConnectionError: Could not "
+                   "find any running Ray instance. Please specify the one to connect to by setting `--address` "
+                   "flag or `RAY_ADDRESS` environment variable.)")
+    assert not any((tmp_path / "reach" / "sweep").glob("seed=*/metrics.json"))
+
+
+def test_ray_not_installed_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(launchers, "_installed", lambda module: module != "ray")
+    assert _sweep(tmp_path, "-m", "seed=0,1", "launcher=ray") == 2
+    assert capsys.readouterr().err.strip() == "error: launcher: ray needs ray (pip install 'torch_aif[ray]')"
+    assert not (tmp_path / "reach").exists()
+
+
+def test_ray_is_imported_only_for_launcher_ray():
+    import subprocess
+    import sys
+    code = ("import sys; from torch_aif.experiments.launchers import parse_launcher; "
+            "parse_launcher(['launcher=ray', 'launcher.num_cpus=1']); parse_launcher(['launcher=local']); "
+            "print('ray' in sys.modules)")
+    root = str(Path(__file__).resolve().parents[2])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
+    assert out.stdout.strip() == "False"
 
 
 @pytest.mark.slow
@@ -191,7 +301,7 @@ def test_the_sweep_summary_table(tmp_path):
 
 
 @pytest.mark.parametrize("args, key", [
-    (["launcher=ray"], "launcher: unknown choice 'ray' (choose from local, slurm)"),
+    (["launcher=mpi"], "launcher: unknown choice 'mpi' (choose from local, slurm, ray)"),
     (["launcher.n_jobs=-1"], "launcher.n_jobs: must be >= 0"),
     (["launcher.n_jobs=two"], "launcher.n_jobs: must be an integer"),
     (["launcher.n_jobs=1,2"], "launcher.n_jobs: the launcher cannot be swept"),
@@ -201,6 +311,12 @@ def test_the_sweep_summary_table(tmp_path):
     (["launcher=slurm", "launcher.mem=lots"], "launcher.mem: must be a SLURM size"),
     (["launcher=slurm", "launcher.cluster=aws"], "launcher.cluster: must be one of"),
     (["+launcher.n_jobs=2"], "launcher.n_jobs: the launcher takes no '+'"),
+    (["launcher=ray", "launcher.n_jobs=2"], "launcher.n_jobs: unknown key for launcher=ray (keys: address, num_cpus, "),
+    (["launcher=ray", "launcher.num_cpus=0"], "launcher.num_cpus: must be >= 1"),
+    (["launcher=ray", "launcher.num_cpus=1.5"], "launcher.num_cpus: must be an integer"),
+    (["launcher=ray", "launcher.num_cpus=100000"], "launcher.num_cpus: 100000 per job, but the Ray started"),
+    (["launcher=ray", "launcher.max_concurrent=-1"], "launcher.max_concurrent: must be >= 0"),
+    (["launcher=ray", "launcher.address=auto,local"], "launcher.address: the launcher cannot be swept"),
 ])
 def test_bad_launcher_values_are_one_line_errors(tmp_path, capsys, args, key):
     assert _sweep(tmp_path, "-m", "seed=0,1", *args) == 2
@@ -221,6 +337,10 @@ def test_parse_launcher():
     assert cfg == SlurmLauncher(partition="gpu", mem="16G", time=90)
     assert parse_launcher(["seed=1"]) == (LocalLauncher(), ["seed=1"], False)
     assert parse_launcher(["launcher.n_jobs=3", "launcher=local"])[0] == LocalLauncher(n_jobs=3)
+    assert parse_launcher(["launcher=ray"])[0] == RayLauncher(address=None, num_cpus=1, max_concurrent=0)
+    assert parse_launcher(["launcher=ray", "launcher.address=auto", "launcher.num_cpus=8", "launcher.max_concurrent=4",
+                           "seed=1"]) == (RayLauncher(address="auto", num_cpus=8, max_concurrent=4), ["seed=1"], True)
+    assert parse_launcher(["launcher=ray", "launcher.address=10.0.0.1:6379"])[0].address == "10.0.0.1:6379"
 
 
 SLEEPY = '''
@@ -249,9 +369,11 @@ def _dead(pid):
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
 @pytest.mark.slow
-def test_killed_sweep_leaves_no_workers_behind(tmp_path):
-    # SIGKILL of the sweep's process: its loky workers notice and end within ~1 s, instead of
-    # writing on into run directories that a rerun of the sweep would resume
+@pytest.mark.parametrize("launcher", ["launcher.n_jobs=2", "launcher=ray"])
+def test_killed_sweep_leaves_no_workers_behind(tmp_path, launcher):
+    # SIGKILL of the sweep's process: its loky workers notice and end within ~1 s (Ray's: the
+    # Ray it started goes with it), instead of writing on into run directories that a rerun of
+    # the sweep would resume
     import signal
     import subprocess
     import sys
@@ -259,23 +381,29 @@ def test_killed_sweep_leaves_no_workers_behind(tmp_path):
     script = tmp_path / "sleepy.py"
     script.write_text(SLEEPY.format(root=str(Path(__file__).resolve().parents[2])))
     proc = subprocess.Popen([sys.executable, str(script), f"out_dir={tmp_path}", "progress=false",
-                             "tensorboard=false", "-m", "seed=0,1", "launcher.n_jobs=2"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "tensorboard=false", "-m", "seed=0,1", launcher],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        pid_files = [tmp_path / "reach" / "sweep" / f"seed={s}" / "pid" for s in (0, 1)]
-        deadline = time.time() + 120
-        while not all(p.is_file() and p.read_text() for p in pid_files):
-            assert time.time() < deadline and proc.poll() is None, "the workers did not start"
+        try:
+            pid_files = [tmp_path / "reach" / "sweep" / f"seed={s}" / "pid" for s in (0, 1)]
+            deadline = time.time() + 120
+            while not all(p.is_file() and p.read_text() for p in pid_files):
+                assert time.time() < deadline and proc.poll() is None, "the workers did not start"
+                time.sleep(0.2)
+            workers = [int(p.read_text()) for p in pid_files]
+            assert proc.pid not in workers and not any(_dead(w) for w in workers)
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+        deadline = time.time() + 10
+        while not all(_dead(w) for w in workers) and time.time() < deadline:
             time.sleep(0.2)
-        workers = [int(p.read_text()) for p in pid_files]
-        assert proc.pid not in workers and not any(_dead(w) for w in workers)
+        alive = [w for w in workers if not _dead(w)]
+        for w in alive:   # do not leave them behind when the test fails
+            os.kill(w, signal.SIGKILL)
+        assert not alive, "orphaned workers still running"
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    deadline = time.time() + 10
-    while not all(_dead(w) for w in workers) and time.time() < deadline:
-        time.sleep(0.2)
-    alive = [w for w in workers if not _dead(w)]
-    for w in alive:   # do not leave them behind when the test fails
-        os.kill(w, signal.SIGKILL)
-    assert not alive, "orphaned workers still running"
+        # what else is left in the sweep's own session (Ray's two idle agents, runtime env and
+        # dashboard, outlive a SIGKILLed driver) is killed here
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)

@@ -6,13 +6,14 @@
   ``predictor=lwpr``, ``sim=noisy``), ``+key=value`` adds a key to an options mapping.
 * ``-m`` / ``--multirun`` expands Hydra's sweep syntax (``seed=0,1,2 predictor=mlp,gp``) into the
   cartesian product, runs the jobs with a launcher (``launcher=local`` (default: one process per
-  core; ``launcher.n_jobs=N``) or ``launcher=slurm launcher.partition=... launcher.time=...``:
-  ``experiments/launchers.py``) into ``<out_dir>/<experiment>/<sweep>/<job>`` and gathers every
-  job's ``metrics.json`` into ``results.md`` and ``results.csv`` there (one row per job, with its
-  ``status`` and, for a failed job, its one-line ``error``), plus, when ``seed`` is swept, the
-  statistics over seeds (``experiments/stats.py``) in ``results.md`` and ``results_summary.csv``.
-  A failing job does not stop the others; jobs finished by an earlier run of the same command
-  are skipped, half-done ones resume from their checkpoints.
+  core; ``launcher.n_jobs=N``), ``launcher=slurm launcher.partition=... launcher.time=...`` or
+  ``launcher=ray [launcher.address=auto]``: ``experiments/launchers.py``) into
+  ``<out_dir>/<experiment>/<sweep>/<job>`` and gathers every job's ``metrics.json`` into
+  ``results.md`` and ``results.csv`` there (one row per job, with its ``status`` and, for a failed
+  job, its one-line ``error``), plus, when ``seed`` is swept, the statistics over seeds
+  (``experiments/stats.py``) in ``results.md`` and ``results_summary.csv``. A failing job does
+  not stop the others; jobs finished by an earlier run of the same command are skipped, half-done
+  ones resume from their checkpoints.
 * A config error prints one line (``error: <key>: <what is wrong>``) and exits with code 2; a
   sweep with failed jobs exits with 1 (2 when every failure was a config error found at run time).
 """

@@ -1,16 +1,18 @@
-"""Launchers of a sweep's jobs (``-m``): local processes (joblib / loky) or SLURM (submitit).
+"""Launchers of a sweep's jobs (``-m``): local processes (joblib / loky), SLURM (submitit) or Ray.
 
 Choosing one (command line of the ``train/`` scripts, only with ``-m``)::
 
     python train/learn.py -m seed=0,1 predictor=mlp,gp                       # launcher=local, one job per core
     python train/learn.py -m seed=0,1 launcher.n_jobs=1                      # in this process, one after another
     python train/learn.py -m seed=0,1 launcher=slurm launcher.partition=gpu launcher.time=120
+    python train/learn.py -m seed=0,1 launcher=ray                           # a local Ray, one job per core
+    python train/learn.py -m seed=0,1 launcher=ray launcher.address=auto     # a running Ray cluster
 
 ``launcher=<kind>`` and ``launcher.<key>=<value>`` are taken out of the overrides by
 :func:`parse_launcher` before the experiment's config is composed, so they are not part of any
 job's config: a job's run directory, ``config.yaml`` included, is the same whatever launched it.
-Their schema is :class:`LocalLauncher` / :class:`SlurmLauncher`; a bad value is a
-:class:`~torch_aif.experiments.config.ConfigError` naming the key (exit code 2).
+Their schema is :class:`LocalLauncher` / :class:`SlurmLauncher` / :class:`RayLauncher`; a bad
+value is a :class:`~torch_aif.experiments.config.ConfigError` naming the key (exit code 2).
 
 * ``local`` (default): ``joblib.Parallel(n_jobs, backend="loky")``, one fresh worker process per
   core (``n_jobs=0``: the cores this process may use); joblib caps each worker's BLAS/OpenMP
@@ -24,22 +26,39 @@ Their schema is :class:`LocalLauncher` / :class:`SlurmLauncher`; a bad value is 
   process at once; the tests use it), ``cluster=debug`` its in-process executor. The command
   waits for the whole array (run it where it may stay, e.g. in tmux on the login node); killed and
   rerun while jobs of the array are still queued or running, it would submit those again.
-* ``ray`` is not provided: its wheel alone is a ~65 MB download (plus its gRPC/protobuf
-  dependencies), and it starts a cluster of daemons per sweep; joblib and submitit already cover
-  one machine and a SLURM cluster.
+* ``ray`` (extra ``ray``): one Ray task per job (``ray.remote(execute)``, ``num_cpus`` CPUs
+  reserved for each, at most ``max_concurrent`` submitted at once, 0 = all: Ray runs as many as
+  its CPUs take), gathered as they finish (``ray.wait``). ``address=null`` (default) starts a Ray
+  on this machine with one CPU per core for the sweep and shuts it down at the end;
+  ``address=auto`` (or ``host:port``) joins a running cluster (``ray start --head``), from which
+  the sweep disconnects at the end; a Ray already initialised in this process (``ray.init`` by
+  the caller, as the tests do) is used as it is and left running. Ray sets each worker's
+  ``OMP_NUM_THREADS`` to its ``num_cpus`` (unless it is set already). The workers get this
+  process's own ``sys.path`` first on their ``PYTHONPATH`` (the tasks' ``runtime_env``), so a
+  checkout without install runs on them; on a cluster the checkout and ``out_dir`` must be at
+  the same paths on every node (a shared file system), as with SLURM. A job whose worker dies
+  (killed, out of memory, its node lost) is reported failed (``ray task: WorkerCrashedError:
+  ...``), not retried (``max_retries=0``): a rerun of the sweep resumes it from its
+  ``checkpoint.pt``. Killed (SIGKILL), the sweep takes its workers and the Ray it started with it
+  (Ray's fate sharing; only two idle Ray agents, runtime env and dashboard, outlive it); SIGTERM
+  or Ctrl-C cancels the unfinished tasks and shuts Ray down. Ray prints the workers' output
+  prefixed with ``(execute pid=...)`` (``progress=false`` for a clean log). Its cost: an ~80 MB
+  wheel (~250 MB installed) and ~5-10 s to start its daemons per sweep.
 
-Why joblib and submitit are driven here and not through Hydra's launcher plugins
-(``hydra-joblib-launcher``, ``hydra-submitit-launcher``, read at 1.2.0): the plugins are called by
-Hydra's own multirun (``@hydra.main`` / ``Hydra.multirun``) with a ``HydraContext`` (config
-loader, callbacks) and a config holding the ``hydra:`` node, and each job goes through
-``hydra.core.utils.run_job``, which re-composes the config with Hydra's sweep config, changes into
-``hydra.sweep.dir/subdir`` and writes ``.hydra/`` there. The experiments compose with Hydra's
-compose API (``config.compose``: no ``hydra:`` node, no HydraContext) into typed dataclasses that
-are validated before any job starts, and their run directories are ``<out_dir>/<experiment>/
-<name>`` with resumable checkpoints; going through the plugins would mean faking Hydra's
-runtime and would put the jobs where Hydra wants them. The plugins themselves are ~150 lines
-each around ``joblib.Parallel`` and ``submitit.AutoExecutor.map_array``; this module calls the
-same two engines on the composed configs.
+Why joblib, submitit and Ray are driven here and not through Hydra's launcher plugins
+(``hydra-joblib-launcher``, ``hydra-submitit-launcher``, read at 1.2.0; ``hydra-ray-launcher``,
+from its documentation): the plugins are called by Hydra's own multirun (``@hydra.main`` /
+``Hydra.multirun``) with a ``HydraContext`` (config loader, callbacks) and a config holding the
+``hydra:`` node, and each job goes through ``hydra.core.utils.run_job``, which re-composes the
+config with Hydra's sweep config, changes into ``hydra.sweep.dir/subdir`` and writes ``.hydra/``
+there. The experiments compose with Hydra's compose API (``config.compose``: no ``hydra:`` node,
+no HydraContext) into typed dataclasses that are validated before any job starts, and their run
+directories are ``<out_dir>/<experiment>/<name>`` with resumable checkpoints; going through the
+plugins would mean faking Hydra's runtime and would put the jobs where Hydra wants them. The
+joblib and submitit plugins are ~150 lines each around ``joblib.Parallel`` and
+``submitit.AutoExecutor.map_array``, the Ray plugin ``ray.init`` and ``ray.remote`` around the
+same ``run_job`` (or a cluster it first creates on AWS with Ray's autoscaler); this module calls
+the same engines on the composed configs.
 
 Sweeps survive (:func:`run_sweep`): a job that raises is caught in its worker, reported (one line:
 the exception's type and first line, in the log and in ``results.md``; the traceback in the job's
@@ -65,7 +84,7 @@ from typing import Any, Callable, Iterator, Optional, Sequence
 
 from .config import ConfigError
 
-LAUNCHERS = ("local", "slurm")
+LAUNCHERS = ("local", "slurm", "ray")
 
 
 # ============================================================================ schemas
@@ -94,8 +113,7 @@ class SlurmLauncher:
         for k in ("time", "cpus_per_task", "array_parallelism"):
             if getattr(self, k) < 1:
                 raise ConfigError(f"launcher.{k}: must be >= 1, got {getattr(self, k)}")
-        import importlib.util
-        if importlib.util.find_spec("submitit") is None:
+        if not _installed("submitit"):
             raise ConfigError("launcher: slurm needs submitit (pip install 'torch_aif[cluster]')")
         if self.cluster not in ("slurm", "local", "debug"):
             raise ConfigError(f"launcher.cluster: must be one of slurm, local, debug, got {self.cluster!r}")
@@ -105,7 +123,35 @@ class SlurmLauncher:
                 raise ConfigError(f"launcher.mem: must be a SLURM size such as 4G or 16000M, got {self.mem!r}")
 
 
-SCHEMAS = {"local": LocalLauncher, "slurm": SlurmLauncher}
+@dataclass
+class RayLauncher:
+    """``launcher=ray``: one Ray task per job, on a Ray started here or on a running cluster."""
+    address: Optional[str] = None     # null: a Ray started on this machine for the sweep; auto | host:port: a running cluster
+    num_cpus: int = 1                 # CPUs Ray reserves per job (its OMP_NUM_THREADS, unless set)
+    max_concurrent: int = 0           # jobs submitted at once; 0 = all (Ray runs as many as its CPUs take)
+
+    def check(self) -> None:
+        if self.num_cpus < 1:
+            raise ConfigError(f"launcher.num_cpus: must be >= 1, got {self.num_cpus}")
+        if self.max_concurrent < 0:
+            raise ConfigError(f"launcher.max_concurrent: must be >= 0 (0 = all), got {self.max_concurrent}")
+        if not _installed("ray"):
+            raise ConfigError("launcher: ray needs ray (pip install 'torch_aif[ray]')")
+        if self.address is None and self.num_cpus > _cores():
+            raise ConfigError(f"launcher.num_cpus: {self.num_cpus} per job, but the Ray started on this "
+                              f"machine has {_cores()} CPUs (no job could start)")
+
+
+SCHEMAS = {"local": LocalLauncher, "slurm": SlurmLauncher, "ray": RayLauncher}
+
+
+def _installed(module: str) -> bool:
+    """Whether ``module`` can be imported (without importing it)."""
+    import importlib.util
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
 
 
 def _typed(kind: str, key: str, ftype: Any, raw: str):
@@ -333,13 +379,9 @@ class _SubmititJob:
         return submitit.helpers.DelayedSubmission(self, run_fn, cfg, index, run_dir)
 
 
-@contextlib.contextmanager
-def _sys_path_on_pythonpath():
-    """Put this process's own ``sys.path`` entries (those outside the Python installation: a
-    checkout run without install, the script's directory, the tests' root) first on
-    ``PYTHONPATH`` while jobs are submitted: submitit's jobs are new interpreters that inherit
-    the environment (sbatch exports it) and must unpickle the run function and import this
-    package from where this process did."""
+def _own_sys_path() -> list[str]:
+    """This process's own ``sys.path`` entries: those outside the Python installation (a checkout
+    run without install, the script's directory, the tests' root), in order, as absolute paths."""
     prefixes = {str(Path(p).resolve()) for p in (sys.prefix, sys.base_prefix, sys.exec_prefix)}
     own = []
     for entry in sys.path:
@@ -347,8 +389,22 @@ def _sys_path_on_pythonpath():
         if path.is_dir() and not any(str(path).startswith(pre + os.sep) or str(path) == pre for pre in prefixes):
             if str(path) not in own:
                 own.append(str(path))
+    return own
+
+
+def _pythonpath_with_own_sys_path() -> str:
     old = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join(own + ([old] if old else []))
+    return os.pathsep.join(_own_sys_path() + ([old] if old else []))
+
+
+@contextlib.contextmanager
+def _sys_path_on_pythonpath():
+    """Put this process's own ``sys.path`` entries (:func:`_own_sys_path`) first on
+    ``PYTHONPATH`` while jobs are submitted: submitit's jobs are new interpreters that inherit
+    the environment (sbatch exports it) and must unpickle the run function and import this
+    package from where this process did."""
+    old = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = _pythonpath_with_own_sys_path()
     try:
         yield
     finally:
@@ -381,6 +437,65 @@ def _launch_slurm(scfg: SlurmLauncher, run_fn, jobs: Sequence[SweepJob], sweep_d
             yield Outcome(by_job[id(s)].index, "failed", error=f"submitit job {s.job_id}: {one_line_error(e)}")
 
 
+def _launch_ray(rcfg: RayLauncher, run_fn, jobs: Sequence[SweepJob]) -> Iterator[Outcome]:
+    """One ``ray.remote`` task per job running :func:`execute`, yielded as they finish. The Ray
+    this initialised is shut down at the end (a Ray started here stops; from a joined cluster this
+    process disconnects), also when the sweep is interrupted (unfinished tasks cancelled first);
+    a cluster that cannot be joined is a :class:`ConfigError` naming ``launcher.address``."""
+    import ray
+    started = False
+    if not ray.is_initialized():
+        if rcfg.address is None:
+            # "local": a new Ray on this machine, even when RAY_ADDRESS or a running one is found
+            ray.init(address="local", num_cpus=_cores(), include_dashboard=False)
+        else:
+            try:
+                ray.init(address=rcfg.address)
+            except ConnectionError as e:
+                raise ConfigError(f"launcher.address: cannot join the Ray cluster at {rcfg.address!r} "
+                                  f"({one_line_error(e)})") from None
+        started = True
+    # the workers are new interpreters: they import this package (execute, the run function's
+    # module) from this process's sys.path, put on their PYTHONPATH. max_retries=0: a job whose
+    # worker died is reported, as with the other launchers (a rerun of the sweep resumes it from
+    # its checkpoint), not run again up to 3 times (Ray's default)
+    env = {"env_vars": {"PYTHONPATH": _pythonpath_with_own_sys_path()}}
+    task = ray.remote(execute).options(num_cpus=rcfg.num_cpus, max_retries=0, runtime_env=env)
+    limit = rcfg.max_concurrent or len(jobs)
+    queue, pending = list(jobs), {}
+    try:
+        with _sigterm_as_interrupt():
+            while queue or pending:
+                while queue and len(pending) < limit:
+                    j = queue.pop(0)
+                    pending[task.remote(run_fn, j.cfg, j.index, j.run_dir)] = j
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    j = pending.pop(ref)
+                    try:
+                        out = ray.get(ref)
+                    except Exception as e:  # noqa: BLE001 - the task failed outside execute
+                        out = Outcome(j.index, "failed", error=f"ray task: {_ray_error(e)}")
+                    yield out
+    finally:
+        for ref in pending:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
+
+
+def _ray_error(e: BaseException) -> str:
+    """One line for a Ray task that failed outside :func:`execute`: a worker that died
+    (``WorkerCrashedError: The worker died unexpectedly ...``) or a task whose arguments the
+    worker could not unpickle (``RaySystemError: System error: No module named ...``, the cause
+    of Ray's ``RayTaskError``, whose own first line only names the task)."""
+    import re
+    cause = getattr(e, "cause", None)
+    line = one_line_error(cause if isinstance(cause, BaseException) else e)
+    return re.sub(r"\x1b\[[0-9;]*m", "", line)
+
+
 # ============================================================================ the sweep
 class SweepLog:
     """Lines to stderr and appended to ``<sweep dir>/sweep.log`` (with a time stamp)."""
@@ -398,10 +513,10 @@ class SweepLog:
 
 def run_sweep(run_fn: Callable, jobs: Sequence[SweepJob], launcher, sweep_dir: Path,
               name: str = "sweep", log: Optional[Callable[[str], None]] = None) -> list[Outcome]:
-    """Run ``jobs`` with ``launcher`` (a :class:`LocalLauncher` / :class:`SlurmLauncher`); return
-    one :class:`Outcome` per job, in the jobs' order. Finished jobs are skipped (module docstring).
-    An ok job's metrics are read back from its ``metrics.json`` (the same numbers whatever ran
-    it), falling back to what ``run_fn`` returned when it wrote none."""
+    """Run ``jobs`` with ``launcher`` (a :class:`LocalLauncher` / :class:`SlurmLauncher` /
+    :class:`RayLauncher`); return one :class:`Outcome` per job, in the jobs' order. Finished jobs
+    are skipped (module docstring). An ok job's metrics are read back from its ``metrics.json``
+    (the same numbers whatever ran it), falling back to what ``run_fn`` returned when it wrote none."""
     import json
     log = log or SweepLog(sweep_dir / "sweep.log")
     n = len(jobs)
@@ -419,9 +534,15 @@ def run_sweep(run_fn: Callable, jobs: Sequence[SweepJob], launcher, sweep_dir: P
         extra = ""
         if kind == "local":
             extra = f", n_jobs={min(launcher.n_jobs or _cores(), len(todo))}"
+        elif kind == "ray":
+            extra = f", address={launcher.address or 'a new local Ray'}, num_cpus={launcher.num_cpus} per job"
         log(f"launching {len(todo)} of {n} jobs with launcher={kind}{extra} into {sweep_dir}")
-        stream = (_launch_local(launcher, run_fn, todo) if kind == "local"
-                  else _launch_slurm(launcher, run_fn, todo, sweep_dir, name))
+        if kind == "local":
+            stream = _launch_local(launcher, run_fn, todo)
+        elif kind == "ray":
+            stream = _launch_ray(launcher, run_fn, todo)
+        else:
+            stream = _launch_slurm(launcher, run_fn, todo, sweep_dir, name)
         by_index = {j.index: j for j in todo}
         for out in stream:
             j = by_index[out.index]
