@@ -1,23 +1,33 @@
 #!/usr/bin/env bash
 # Regenerates results/any_robot/<robot>/reach_noisy_*.json and learn_noisy_structured.json:
 # noisy sensors (sim=noisy agent=noisy: 0.01 rad, 0.05 rad/s, 1 px; Huber sensory energies; the
-# goal's attractor cruising at no more than the URDF velocity limits, agent.goal_speed_fraction=1),
+# goal's attractor cruising at no more than the URDF velocity limits, agent.goal_speed_fraction=1;
+# encoder precisions raised on stiff bodies by the scaling rule's f_s = (S/S_ref)^(1/4): 20 on the
+# default arm, 20.4 on the 3-DOF arm, 22.5 on the UR5, 69 on the Panda: torch_aif/experiments/scaling.py),
 # home + 20 random joint goals, 5 s, seed 0, default config otherwise, no file edits per robot:
 #   analytic:   the true models
 #   structured: g_v=projective h=inertial learned in the run (5 s x 32 arms of exploration under
 #               the same noise), online learning on while reaching
 # Runs go to runs/reach/ (ignored); a run directory that exists is resumed (a finished run is
-# not re-run): delete runs/reach/s11_* to start afresh. ~7-12 min per run on 2 cores.
+# not re-run): delete runs/reach/s12_* to start afresh. ~7-12 min per run on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 source results/any_robot/common.sh
 for robot in default arm3dof ur5 panda; do
   RO=$(robot_override $robot)
   N="$RO sim=noisy agent=noisy goal.n_random=20 figures=false progress=false"
-  python train/reach.py $N predictor=analytic name=s11_${robot}_noisy_analytic
-  python train/reach.py $N g_v=projective h=inertial name=s11_${robot}_noisy_structured
-  cp "runs/reach/s11_${robot}_noisy_analytic/metrics.json" "results/any_robot/$robot/reach_noisy_analytic.json"
-  cp "runs/reach/s11_${robot}_noisy_structured/metrics.json" "results/any_robot/$robot/reach_noisy_structured.json"
-  cp "runs/reach/s11_${robot}_noisy_structured/learn/metrics.json" "results/any_robot/$robot/learn_noisy_structured.json"
+  python train/reach.py $N predictor=analytic name=s12_${robot}_noisy_analytic
+  python train/reach.py $N g_v=projective h=inertial name=s12_${robot}_noisy_structured
+  cp "runs/reach/s12_${robot}_noisy_analytic/metrics.json" "results/any_robot/$robot/reach_noisy_analytic.json"
+  cp "runs/reach/s12_${robot}_noisy_structured/metrics.json" "results/any_robot/$robot/reach_noisy_structured.json"
+  cp "runs/reach/s12_${robot}_noisy_structured/learn/metrics.json" "results/any_robot/$robot/learn_noisy_structured.json"
 done
 python train/readme_tables.py
+# The Panda with higher encoder precisions (p_q 240, p_qd 200: what an exponent 1/2 in f_s would
+# give, capped at the defaults; the rule raises the given 69.27 by f_s = 3.465), README's text:
+RO=$(robot_override panda)
+N="$RO sim=noisy agent=noisy goal.n_random=20 figures=false progress=false agent.p_q=69.27 agent.p_qd=69.27"
+python train/reach.py $N predictor=analytic name=s12_panda_noisy_analytic_p240
+python train/reach.py $N g_v=projective h=inertial name=s12_panda_noisy_structured_p240
+cp runs/reach/s12_panda_noisy_analytic_p240/metrics.json results/any_robot/panda/reach_noisy_analytic_p240.json
+cp runs/reach/s12_panda_noisy_structured_p240/metrics.json results/any_robot/panda/reach_noisy_structured_p240.json

@@ -221,6 +221,58 @@ def block_paper_head(res: Results) -> str:
     return _paper_columns(res, [(f"{s.rsplit('_', 1)[1]}, HEAD", s) for s in stems])
 
 
+
+def _mean_ci(vals: list[float], digits: int = 2) -> str:
+    """``"mean [low, high]"``: the mean over seeds and its 95 % Student-t interval
+    (:func:`torch_aif.experiments.stats.mean_std_ci`)."""
+    from .stats import mean_std_ci
+    m, _, lo, hi = mean_std_ci(vals)
+    return sig(m, digits) if lo is None else f"{sig(m, digits)} [{sig(lo, digits)}, {sig(hi, digits)}]"
+
+
+def block_paper_seeds(res: Results) -> str:
+    """The paper protocol over seeds (``python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4``,
+    kept as ``results/sweep/paper_seeds/predictor=<kind>,seed=<s>/``: the job's ``metrics.json``
+    and its stages' ``*_metrics.json``): per predictor the mean over seeds with its 95 % interval,
+    and the goals reached summed over seeds, counted from the reach stages' own metrics (home goal
+    + 20 joint goals and 10 image goals per seed)."""
+    jobs: dict[str, list[tuple[int, str]]] = {}
+    for rel in res.glob("sweep/paper_seeds/*/metrics.json"):
+        m = re.fullmatch(r"sweep/paper_seeds/predictor=(\w+),seed=(\d+)/metrics\.json", rel)
+        if m:
+            jobs.setdefault(m.group(1), []).append((int(m.group(2)), rel.rsplit("/", 1)[0]))
+    if not jobs:
+        raise MissingResult("missing results file: results/sweep/paper_seeds/predictor=<kind>,seed=<s>/metrics.json")
+    cols = []
+    for kind in sorted(jobs, key=lambda k: ("mlp", "gp", "lwpr").index(k) if k in ("mlp", "gp", "lwpr") else 9):
+        runs = sorted(jobs[kind])
+        p = [res.json(f"{d}/metrics.json") for _, d in runs]
+        j = [res.json(f"{d}/reach_joint_metrics.json") for _, d in runs]
+        i = [res.json(f"{d}/reach_image_metrics.json") for _, d in runs]
+        seeds = ",".join(str(s) for s, _ in runs)
+        per_seed = lambda rs: ", ".join(str(r["n_success"]) for r in rs)
+        cells = [
+            _mean_ci([x["learn_nmse_g_v"] for x in p]) + " / " + _mean_ci([x["learn_nmse_h"] for x in p]),
+            _mean_ci([x["perceive_rmse_q"] for x in p]),
+            _mean_ci([x["perceive_rmse_qd"] for x in p]),
+            _mean_ci([100 * x["perceive_nrmse_qdd"] for x in p]) + " %",
+            f"{sum(bool(x['reach_fig6_success']) for x in p)}/{len(p)}",
+            f"{sum(r['n_success'] for r in j)}/{sum(r['n_goals'] for r in j)} (per seed {per_seed(j)})",
+            f"{sum(r['n_success'] for r in i)}/{sum(r['n_goals'] for r in i)} (per seed {per_seed(i)})",
+            f"{sum(x['wall_time_s'] for x in p) / len(p):.0f} s",
+        ]
+        cols.append((f"{kind}, seeds {seeds}", cells))
+    names = ["held-out nMSE `g_v` / `h`, mean [95 % interval]",
+             "perception RMSE `mu - q` after 1 s (target < 0.01 rad)",
+             "perception RMSE `mu1 - qd` (target < 0.05 rad/s)",
+             "perception RMSE `mu2 - qdd` / spread of `qdd`",
+             "home goal within 0.01 rad (seeds)",
+             "joint goals within 0.01 rad after 5 s (home goal + 20, summed over seeds)",
+             "image goals within 2 px (10 per seed, summed)",
+             "mean wall time of a job (2 jobs at once, shared machine)"]
+    return markdown([""] + [c[0] for c in cols], [[n] + [c[1][k] for c in cols] for k, n in enumerate(names)])
+
+
 #: notes on kept runs that their metrics do not say (the code they ran at)
 PAPER_NOTES = {"any_robot/default/paper_mlp": "before the goal's integral action",
                "any_robot/arm3dof/paper_mlp": "before the goal's integral action",
@@ -594,6 +646,7 @@ def block_pinocchio(res: Results) -> str:
 #: block name -> table builder (each reads ``results/`` through a :class:`Results`)
 BLOCKS: dict[str, Callable[[Results], str]] = {
     "paper_head": block_paper_head,
+    "paper_seeds": block_paper_seeds,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
