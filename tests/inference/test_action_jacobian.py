@@ -18,13 +18,15 @@ DT = torch.float64
 SKEW3 = str(Path(__file__).resolve().parents[1] / "assets" / "arm3dof_skew.urdf")
 
 
-def _arm(name):
+def _arm(name, dtype=DT):
+    if name == "general4":
+        return Arm.from_urdf(GENERAL4, dtype=dtype)
     if name == "skew3":
-        return Arm.from_urdf(SKEW3, dtype=DT)
+        return Arm.from_urdf(SKEW3, dtype=dtype)
     from torch_aif.robot.zoo import load_zoo_arm
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return load_zoo_arm(name, dtype=DT)
+        return load_zoo_arm(name, dtype=dtype)
 
 
 def _h(kind, arm):
@@ -32,7 +34,7 @@ def _h(kind, arm):
     prior plus a perturbation: ``M_phi`` positive definite, every parameter non-trivial)."""
     if kind == "analytic":
         return analytic_h(arm)
-    p = InertialPredictor(arm, armature=0.01).double()
+    p = InertialPredictor(arm, armature=0.01).to(arm.dtype)   # its estimate stays float64
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
         p.phi.add_(0.05 * torch.rand(p.phi.shape, generator=g, dtype=DT) * p.phi.abs().clamp_min(0.1))
@@ -45,6 +47,35 @@ def _belief(arm, batch, seed=0):
     lo, hi = torch.clamp(arm.q_lower, min=-3.0), torch.clamp(arm.q_upper, max=3.0)
     mu = lo + (hi - lo) * torch.rand(*batch, n, generator=g, dtype=DT)
     return mu, torch.randn(*batch, n, generator=g, dtype=DT), torch.randn(*batch, n, generator=g, dtype=DT)
+
+
+def _agents_stepped_alike(name, kind, wrapper, seed, steps=5, **cfg):
+    """Two float64 agents on arm ``name``, ``h`` of ``kind`` and ``wrapper(h)``, reset at the same
+    belief and goal and stepped on the same noisy readings: equal actions (1e-12). Returns them."""
+    arm = _arm(name)
+    h = _h(kind, arm)
+    g_v = analytic_g_v(arm, auto_camera(arm)[0])
+    config = AgentConfig(torque_limit=[float(e) for e in arm.effort_limit.clamp(max=50.0)], **cfg)
+    agents = [ActiveInferenceAgent(g_v=g_v, h=m, config=config) for m in (h, wrapper(h))]
+    mu, _, _ = _belief(arm, (4,), seed=seed)
+    for ag in agents:
+        ag.reset(mu)
+        ag.set_goal(q_star=mu[0] + 0.1)
+    _assert_same_steps(agents, g_v, mu, seed + 1, steps)
+    return agents
+
+
+def _assert_same_steps(agents, g_v, mu, seed, steps=5):
+    """Step two agents on the same noisy readings around ``mu (4, n)``: equal actions (1e-12)."""
+    g = torch.Generator().manual_seed(seed)
+    B, n = mu.shape
+    for _ in range(steps):
+        q = mu + 0.01 * torch.randn(B, n, generator=g, dtype=DT)
+        obs = {"q": q, "qd": 0.05 * torch.randn(B, n, generator=g, dtype=DT), "v": g_v(q),
+               "vd": torch.zeros(B, 2, dtype=DT), "visible": torch.ones(B, dtype=torch.bool)}
+        a, b = (ag.step(obs) for ag in agents)
+        assert a.abs().max() > 0
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12 * float(b.abs().max()))
 
 
 @pytest.mark.parametrize("kind", ["analytic", "inertial"])
@@ -86,24 +117,7 @@ def test_known_action_jacobian_is_differentiable_like_autograds(kind):
 @pytest.mark.parametrize("kind", ["analytic", "inertial"])
 @pytest.mark.parametrize("name", ["skew3", "panda"])
 def test_agent_steps_with_the_known_jacobian_equal_the_autograd_route(kind, name):
-    arm = _arm(name)
-    n = arm.n_dof
-    h = _h(kind, arm)
-    g_v = analytic_g_v(arm, auto_camera(arm)[0])
-    cfg = AgentConfig(torque_limit=[float(e) for e in arm.effort_limit.clamp(max=50.0)], action_sensory="identity")
-    agents = [ActiveInferenceAgent(g_v=g_v, h=m, config=cfg) for m in (h, AutogradJacobian(h))]
-    mu, _, _ = _belief(arm, (4,), seed=5)
-    for ag in agents:
-        ag.reset(mu)
-        ag.set_goal(q_star=mu[0] + 0.1)
-    g = torch.Generator().manual_seed(6)
-    for _ in range(5):
-        q = mu + 0.01 * torch.randn(4, n, generator=g, dtype=DT)
-        obs = {"q": q, "qd": 0.05 * torch.randn(4, n, generator=g, dtype=DT), "v": g_v(q),
-               "vd": torch.zeros(4, 2, dtype=DT), "visible": torch.ones(4, dtype=torch.bool)}
-        a_known, a_auto = (ag.step(obs) for ag in agents)
-        assert a_known.abs().max() > 0
-        torch.testing.assert_close(a_known, a_auto, rtol=1e-12, atol=1e-12 * float(a_auto.abs().max()))
+    agents = _agents_stepped_alike(name, kind, AutogradJacobian, seed=5, action_sensory="identity")
     for x, y in zip(agents[0].state, agents[1].state):
         torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)
 
@@ -135,28 +149,6 @@ def test_the_compiled_agents_binding_keeps_the_known_jacobian_on_the_graphs_tens
 GENERAL4 = str(Path(__file__).resolve().parents[1] / "assets" / "arm4dof_general.urdf")   # has a prismatic joint
 
 
-def _arm_of(name, dtype):
-    if name == "general4":
-        return Arm.from_urdf(GENERAL4, dtype=dtype)
-    if name == "skew3":
-        return Arm.from_urdf(SKEW3, dtype=dtype)
-    from torch_aif.robot.zoo import load_zoo_arm
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return load_zoo_arm(name, dtype=dtype)
-
-
-def _h_of(kind, arm):
-    """``_h`` for an arm of any dtype (the inertial estimate stays float64)."""
-    if kind == "analytic":
-        return analytic_h(arm)
-    p = InertialPredictor(arm, armature=0.01).to(arm.dtype)
-    g = torch.Generator().manual_seed(1)
-    with torch.no_grad():
-        p.phi.add_(0.05 * torch.rand(p.phi.shape, generator=g, dtype=DT) * p.phi.abs().clamp_min(0.1))
-    return p
-
-
 def _x_and_cotangent(arm, batch, seed):
     mu, mu1, a = _belief(arm, batch, seed)
     g = torch.randn(*batch, arm.n_dof, generator=torch.Generator().manual_seed(seed + 1), dtype=DT)
@@ -182,8 +174,8 @@ def test_the_input_vjp_is_g_times_the_full_jacobian(dtype, kind, name, batch):
     """``value_and_input_vjp``: the value is ``h(x)`` exactly (the same operations) and
     ``vjp(g) = g^T dh/dx`` of the full Jacobian, on the 3-DOF arm, the 4-DOF arm with a prismatic
     joint and the Panda, for leading shapes ``()``, ``(5,)``, ``(2, 3)``."""
-    arm = _arm_of(name, dtype)
-    h = _h_of(kind, arm)
+    arm = _arm(name, dtype)
+    h = _h(kind, arm)
     x, g = _x_and_cotangent(arm, batch, seed=11)
     y, vjp = h.value_and_input_vjp(x)
     assert torch.equal(y, h(x))
@@ -195,8 +187,8 @@ def test_the_input_vjp_is_g_times_the_full_jacobian(dtype, kind, name, batch):
     assert float(ref.abs().max()) > 1e-3
     torch.testing.assert_close(out, ref, rtol=tol, atol=tol * float(ref.abs().max()))
     if dtype == torch.float32:     # and close to the float64 product
-        arm64 = _arm_of(name, DT)
-        y64, vjp64 = _h_of(kind, arm64).value_and_input_vjp(x.double())
+        arm64 = _arm(name, DT)
+        y64, vjp64 = _h(kind, arm64).value_and_input_vjp(x.double())
         ref64 = vjp64(g.double())
         torch.testing.assert_close(out.double(), ref64, rtol=1e-3, atol=1e-3 * float(ref64.abs().max()))
 
@@ -226,8 +218,8 @@ def test_the_inertial_first_order_backward_is_the_vjp(name):
     """``_KnownJacobian``'s plain backward (no graph of the gradient) is the VJP without ``J``
     (its evaluation kept for the next backward on the same graph): ``g J`` every time, and
     ``torch.autograd.functional.jacobian`` (one backward per output) is ``J``."""
-    arm = _arm_of(name, DT)
-    h = _h_of("inertial", arm)
+    arm = _arm(name, DT)
+    h = _h("inertial", arm)
     x, g = _x_and_cotangent(arm, (4,), seed=14)
     J = _full_jacobian("inertial", h, arm, x)
     xr = x.clone().requires_grad_(True)
@@ -285,24 +277,7 @@ def test_agent_steps_with_the_input_vjp_equal_the_autograd_belief_gradient(kind,
     """Five eager agent steps (float64) with ``h.value_and_input_vjp`` equal those with the belief
     gradient by autograd through ``h`` (``AutogradBeliefGradient``, the route before issue 13)."""
     from torch_aif.learners import AutogradBeliefGradient
-    arm = _arm_of(name, DT)
-    n = arm.n_dof
-    h = _h_of(kind, arm)
-    g_v = analytic_g_v(arm, auto_camera(arm)[0])
-    cfg = AgentConfig(torque_limit=[float(e) for e in arm.effort_limit.clamp(max=50.0)])
-    agents = [ActiveInferenceAgent(g_v=g_v, h=m, config=cfg) for m in (h, AutogradBeliefGradient(h))]
-    mu, _, _ = _belief(arm, (4,), seed=17)
-    for ag in agents:
-        ag.reset(mu)
-        ag.set_goal(q_star=mu[0] + 0.1)
-    g = torch.Generator().manual_seed(18)
-    for _ in range(5):
-        q = mu + 0.01 * torch.randn(4, n, generator=g, dtype=DT)
-        obs = {"q": q, "qd": 0.05 * torch.randn(4, n, generator=g, dtype=DT), "v": g_v(q),
-               "vd": torch.zeros(4, 2, dtype=DT), "visible": torch.ones(4, dtype=torch.bool)}
-        a_new, a_old = (ag.step(obs) for ag in agents)
-        assert a_new.abs().max() > 0
-        torch.testing.assert_close(a_new, a_old, rtol=1e-12, atol=1e-12 * float(a_old.abs().max()))
+    agents = _agents_stepped_alike(name, kind, AutogradBeliefGradient, seed=17)
     for x, y in zip(agents[0].state, agents[1].state):
         torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12 * max(float(y.abs().max()), 1.0) if y.is_floating_point() else 0)
     torch.testing.assert_close(agents[0].free_energy["total"], agents[1].free_energy["total"], rtol=1e-12, atol=1e-12)

@@ -685,11 +685,7 @@ class Arm(nn.Module):
             raise ValueError(f"forward_dynamics: jacobian must be False or 'tau', got {jacobian!r}")
         q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
         n, shape = self.n_dof, q.shape[:-1]
-        k = self._dyn_consts()
-        qd2 = qd.reshape(-1, n)
-        T, S, z, o, c = self._fast_geometry(q.reshape(-1, n), k["sel"])
-        M = self._crba_core(T, z, o, c, k)
-        I6 = self._spatial_inertias(T, k["J"])
+        k, qd2, S, M, I6 = self._mass_matrix_pass(q, qd)
         rhs = tau.reshape(-1, n) - self._rnea_core(S, I6, qd2, None, k["a0"], self._crm_map) - self.damping * qd2
         if not jacobian:
             return _spd_solve(M, rhs).reshape(*shape, n)
@@ -790,6 +786,20 @@ class Arm(nn.Module):
         *_, M, bias = self._dynamics_with(theta, q.reshape(-1, n), qd.reshape(-1, n))
         return M.reshape(*shape, n, n), bias.reshape(*shape, n)
 
+    def _forward_dynamics_with_parts(self, theta, damping, q, qd, tau, armature):
+        """The shared start of :meth:`forward_dynamics_with` and :meth:`forward_dynamics_with_vjp`:
+        ``(damping, batch shape, qd (B, n), S, I6, rnea, M + armature 1 (B, n, n),
+        rhs = tau - bias - damping qd (B, n))`` from one kinematic pass."""
+        theta = self._check_theta(theta)
+        damping = damping.to(dtype=self.dtype, device=self.device)
+        q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
+        n, shape = self.n_dof, q.shape[:-1]
+        q2, qd2 = q.reshape(-1, n), qd.reshape(-1, n)
+        S, I6, rnea, M, bias = self._dynamics_with(theta, q2, qd2)
+        if armature:
+            M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
+        return damping, shape, qd2, S, I6, rnea, M, tau.reshape(-1, n) - bias - damping * qd2
+
     def forward_dynamics_with(self, theta: torch.Tensor, damping: torch.Tensor, q, qd, tau,
                               armature: float = 0.0, jacobian: bool = False):
         """Forward dynamics of this arm's kinematic tree with the inertial parameters
@@ -810,15 +820,9 @@ class Arm(nn.Module):
         """
         if jacobian not in (False, True, "tau"):
             raise ValueError(f"forward_dynamics_with: jacobian must be False, True or 'tau', got {jacobian!r}")
-        theta = self._check_theta(theta)
-        damping = damping.to(dtype=self.dtype, device=self.device)
-        q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
-        n, shape = self.n_dof, q.shape[:-1]
-        q2, qd2 = q.reshape(-1, n), qd.reshape(-1, n)
-        S, I6, rnea, M, bias = self._dynamics_with(theta, q2, qd2)
-        if armature:
-            M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
-        rhs = tau.reshape(-1, n) - bias - damping * qd2
+        damping, shape, qd2, S, I6, rnea, M, rhs = self._forward_dynamics_with_parts(
+            theta, damping, q, qd, tau, armature)
+        n = self.n_dof
         if not jacobian:
             return torch.linalg.solve(M, rhs).reshape(*shape, n)
         qdd, Minv = _solve_with_inverse(torch.linalg.solve, M, rhs)                        # one solve
@@ -929,6 +933,15 @@ class Arm(nn.Module):
             return tuple(t.reshape(*shape, n) for t in (lam, -d_q, -(d_qd + damping * lam)))
         return vjp
 
+    def _mass_matrix_pass(self, q, qd):
+        """The kinematic pass :meth:`forward_dynamics` and :meth:`forward_dynamics_vjp` share:
+        ``(dynamics constants, qd (B, n), joint motion subspaces S, M (B, n, n), spatial inertias)``
+        for broadcast ``q, qd (..., n)``."""
+        n = self.n_dof
+        k = self._dyn_consts()
+        T, S, z, o, c = self._fast_geometry(q.reshape(-1, n), k["sel"])
+        return k, qd.reshape(-1, n), S, self._crba_core(T, z, o, c, k), self._spatial_inertias(T, k["J"])
+
     def forward_dynamics_vjp(self, q, qd, tau):
         """``(qdd, vjp)``: :meth:`forward_dynamics` ``qdd (..., n)`` (the same operations, the same
         numbers) and its vector-Jacobian product ``vjp(g (..., n)) -> (g_tau, g_q, g_qd)``, each
@@ -937,11 +950,7 @@ class Arm(nn.Module):
         kinematic pass. Differentiable like the forward (plain tensor operations)."""
         q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
         n, shape = self.n_dof, q.shape[:-1]
-        k = self._dyn_consts()
-        qd2 = qd.reshape(-1, n)
-        T, S, z, o, c = self._fast_geometry(q.reshape(-1, n), k["sel"])
-        M = self._crba_core(T, z, o, c, k)
-        I6 = self._spatial_inertias(T, k["J"])
+        k, qd2, S, M, I6 = self._mass_matrix_pass(q, qd)
         rnea = self._body_forces(S, I6, qd2, None, k["a0"], self._crm_map)
         bias = (S * rnea.f.flip(-2).cumsum(-2).flip(-2)).sum(-1)                           # as _rnea_core
         qdd = _spd_solve(M, tau.reshape(-1, n) - bias - self.damping * qd2)
@@ -961,17 +970,11 @@ class Arm(nn.Module):
         (:meth:`_inverse_dynamics_vjp`), instead of the ``(n, 3n)`` Jacobian ``J`` of
         ``jacobian=True`` (what a belief update needs: one cotangent per step).
         Differentiable like the forward (plain tensor operations)."""
-        theta = self._check_theta(theta)
-        damping = damping.to(dtype=self.dtype, device=self.device)
-        q, qd, tau = self._broadcast(q=q, qd=qd, tau=tau)
-        n, shape = self.n_dof, q.shape[:-1]
-        q2, qd2 = q.reshape(-1, n), qd.reshape(-1, n)
-        S, I6, rnea, M, bias = self._dynamics_with(theta, q2, qd2)
-        if armature:
-            M = M + armature * torch.eye(n, dtype=M.dtype, device=M.device)
-        qdd = torch.linalg.solve(M, tau.reshape(-1, n) - bias - damping * qd2)
+        damping, shape, qd2, S, I6, rnea, M, rhs = self._forward_dynamics_with_parts(
+            theta, damping, q, qd, tau, armature)
+        qdd = torch.linalg.solve(M, rhs)
         vjp = self._vjp_of_solution(S, I6, rnea, M, torch.linalg.solve, damping, qd2, qdd, shape)
-        return qdd.reshape(*shape, n), vjp
+        return qdd.reshape(*shape, self.n_dof), vjp
 
     def kinetic_energy(self, q, qd) -> torch.Tensor:
         """``T = 1/2 sum_k V_k^T I_k V_k`` (= ``1/2 qd^T M qd``): (..., n) x2 -> (...,)."""
