@@ -196,11 +196,16 @@ class InertialPredictor(KnownActionJacobian, KnownInputVJP, KinematicPredictor):
         """``x (N, 3n) -> qdd (N, n)`` (and, with ``jacobian=True``, ``d qdd / dx (N, n, 3n)``;
         ``"tau"``: ``d qdd / da = (M_phi + armature 1)^-1 (N, n, n)``) by
         :meth:`torch_aif.robot.Arm.forward_dynamics_with` with the estimate ``phi``."""
+        return self.kinematics.forward_dynamics_with(*self._dynamics_args(x, phi), armature=self.armature,
+                                                     jacobian=jacobian)
+
+    def _dynamics_args(self, x: torch.Tensor, phi: torch.Tensor):
+        """``(theta (n, 10), damping (n,), q, qd, a)`` for ``Arm.forward_dynamics_with*`` from
+        ``x = cat([a, q, qd]) (N, 3n)`` and the estimate ``phi`` (in ``x``'s dtype)."""
         n = self.n
         a, q, qd = x.split(n, -1)
         phi = phi.to(x.dtype)
-        return self.kinematics.forward_dynamics_with(phi[:10 * n].reshape(n, 10), phi[10 * n:], q, qd, a,
-                                                     armature=self.armature, jacobian=jacobian)
+        return phi[:10 * n].reshape(n, 10), phi[10 * n:], q, qd, a
 
     def _qdd_jacobian(self, x: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
         return self._qdd(x, phi, jacobian=True)[1]
@@ -209,11 +214,7 @@ class InertialPredictor(KnownActionJacobian, KnownInputVJP, KinematicPredictor):
         """``(qdd (N, n), vjp)`` for ``x (N, 3n)``: ``vjp(g (N, n)) -> g^T d qdd / dx (N, 3n)``
         (:meth:`torch_aif.robot.Arm.forward_dynamics_with_vjp`: ``lam = (M_phi + armature 1)^-T g``,
         ``(lam, -lam^T dID/dq, -(lam^T dID/dqd + beta lam))``, no ``(n, 3n)`` Jacobian)."""
-        n = self.n
-        a, q, qd = x.split(n, -1)
-        phi = phi.to(x.dtype)
-        y, vjp = self.kinematics.forward_dynamics_with_vjp(phi[:10 * n].reshape(n, 10), phi[10 * n:], q, qd, a,
-                                                           armature=self.armature)
+        y, vjp = self.kinematics.forward_dynamics_with_vjp(*self._dynamics_args(x, phi), armature=self.armature)
         return y, lambda g: torch.cat(vjp(g), -1)
 
     def _value_and_input_vjp(self, x: torch.Tensor):

@@ -590,8 +590,12 @@ class Arm(nn.Module):
     def _rnea_core(S, I6, qd, qdd, a0, crm_map):
         """RNEA in reference coordinates: (B, n) -> (B, n) ``M qdd + C qd (+ G when a0 is
         given)``, ``tau_k = S_k . sum_{j>=k} f_j`` with the body forces of :meth:`_body_forces`."""
-        F = Arm._body_forces(S, I6, qd, qdd, a0, crm_map).f.flip(-2).cumsum(-2).flip(-2)
-        return (S * F).sum(-1)
+        return Arm._joint_torques(S, Arm._body_forces(S, I6, qd, qdd, a0, crm_map).f)
+
+    @staticmethod
+    def _joint_torques(S, f):
+        """``tau_k = S_k . sum_{j>=k} f_j``: (B, n, 6) x2 -> (B, n) (the RNEA's backward sweep)."""
+        return (S * f.flip(-2).cumsum(-2).flip(-2)).sum(-1)
 
     def _crba_core(self, T, z, o, c, consts):
         """CRBA in Jacobian form: ``M = sum_k m_k Jv_k^T Jv_k + Jw_k^T R_k I_k R_k^T Jw_k``
@@ -952,7 +956,7 @@ class Arm(nn.Module):
         n, shape = self.n_dof, q.shape[:-1]
         k, qd2, S, M, I6 = self._mass_matrix_pass(q, qd)
         rnea = self._body_forces(S, I6, qd2, None, k["a0"], self._crm_map)
-        bias = (S * rnea.f.flip(-2).cumsum(-2).flip(-2)).sum(-1)                           # as _rnea_core
+        bias = self._joint_torques(S, rnea.f)                                              # as _rnea_core
         qdd = _spd_solve(M, tau.reshape(-1, n) - bias - self.damping * qd2)
         vjp = self._vjp_of_solution(S, I6, rnea, M, _spd_solve, self.damping, qd2, qdd, shape)
         return qdd.reshape(*shape, n), vjp
