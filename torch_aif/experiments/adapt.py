@@ -18,7 +18,6 @@ Measured (prequential, so the model is always scored on samples it has not train
 from __future__ import annotations
 
 import math
-import time
 
 import torch
 
@@ -26,9 +25,10 @@ from . import figures
 from .build import (agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state,
                     load_goal_state, torch_dtype)
 from .learn import make_online_h, obtain_models
+from .loop import StepLoop
 from .perceive import _Obs, _obs_dict, free_energy_scalars
 from .reach import home_posture, random_joint_goals
-from .runs import Recorder, Run, progress
+from .runs import Recorder, Run
 
 
 def recovery_time(t, err, attach_at: float, level: float, factor: float):
@@ -66,14 +66,12 @@ def run_adapt(cfg, run_dir=None) -> dict:
     k_attach = round(cfg.attach_at / dt)
     k_goal = max(1, round(cfg.goal_period / dt))
     window = max(1, round(cfg.online.recent_window / cfg.online.sample_period))
-    every_log = max(1, round(cfg.log_period / dt))
-    every_ckpt = max(1, round(cfg.checkpoint_period / dt))
 
     rec, errs = Recorder(), Recorder()
     st = {"sq": [], "qdd_var": None, "pre_y": [], "goal_results": [], "attached": False}
-    k = 0
-    ckpt = run.load()
-    if ckpt is not None and "sim" in ckpt:
+
+    def restore(ckpt):
+        nonlocal obs, st
         if ckpt["st"]["attached"]:
             arm.add_payload(cfg.payload.mass, cfg.payload.com_offset)
         sim.set_state(ckpt["sim"])
@@ -83,13 +81,14 @@ def run_adapt(cfg, run_dir=None) -> dict:
         rec.load_state_dict(ckpt["rec"])
         errs.load_state_dict(ckpt["errs"])
         st = ckpt["st"]
-        k = int(ckpt["step"])
         obs = _Obs(**ckpt["obs"])
         torch.set_rng_state(ckpt["torch_rng"])
-    agent.set_goal(q_star=goals[min(k // k_goal, n_goals - 1)][None])
-    if ckpt is not None and "sim" in ckpt:
+
+    loop = StepLoop(run, total, dt)
+    ckpt = loop.start(restore)
+    agent.set_goal(q_star=goals[min(loop.k // k_goal, n_goals - 1)][None])
+    if ckpt is not None:
         load_goal_state(agent, ckpt["agent"])       # the goal's integral offset, as it was
-    run.open_writer(k)
 
     def prequential(X, Y):
         """Error of each new sample before ``h`` learns it, normalised by the pre-payload qdd variance."""
@@ -104,50 +103,46 @@ def run_adapt(cfg, run_dir=None) -> dict:
         st["sq"].extend((se / var).mean(-1).tolist())
         st["sq"] = st["sq"][-window:]
 
-    t_acc = 0.0
-    with progress(total, cfg.progress, f"adapt {cfg.h.kind}", initial=k) as bar:
-        while k < total:
-            t0 = time.perf_counter()
-            if k == k_attach and not st["attached"]:
-                arm.add_payload(cfg.payload.mass, cfg.payload.com_offset)
-                st["attached"] = True
-            a = agent.step(obs)
-            obs = sim.step(a)
-            k += 1
-            if online.step(obs, before_update=prequential) is not None:
-                recent = sum(st["sq"]) / len(st["sq"])
-                errs.append(t=obs.t, h_err=recent)
-                run.scalars(k, {"adapt/h_nmse_recent": recent, **online.last_stats})
-            if k % k_goal == 0 or k == total:
-                gi = (k - 1) // k_goal
-                e = float((obs.q_true - goals[min(gi, n_goals - 1)]).norm())
-                st["goal_results"].append([obs.t, e])
-                if k < total:
-                    agent.set_goal(q_star=goals[min(k // k_goal, n_goals - 1)][None])
-            t_acc += time.perf_counter() - t0
-            if k % every_log == 0:
-                b = agent.belief
-                gq = goals[min((k - 1) // k_goal, n_goals - 1)]
-                with torch.no_grad():
-                    v_hat = g_v(b.mu)
-                F = agent.free_energy.get("total", b.mu.new_zeros(1))
-                rec.append(t=obs.t, q=obs.q_true, qd=obs.qd_true, qdd=obs.qdd_true, mu=b.mu, mu1=b.mu1, mu2=b.mu2,
-                           a=obs.tau, v=obs.v_true, v_hat=v_hat, visible=obs.visible, F=F, goal=gq[None],
-                           err=(obs.q_true - gq).norm(dim=-1))
-                sc = free_energy_scalars(agent)
-                sc["goal/error"] = float((obs.q_true - gq).norm())
-                for j in range(n):
-                    sc[f"belief/mu/{j}"] = float(b.mu[0, j]); sc[f"truth/q/{j}"] = float(obs.q_true[0, j])
-                    sc[f"action/a{j}"] = float(obs.tau[0, j])
-                sc["time/step_ms"] = 1e3 * t_acc / every_log
-                t_acc = 0.0
-                run.scalars(k, sc)
-            if k % every_ckpt == 0 or k == total:
-                run.save({"step": k, "sim": sim.get_state(), "agent": agent_state(agent), "h": h.state_dict(),
-                          "online": online.state_dict(),
-                          "rec": rec.state_dict(), "errs": errs.state_dict(), "st": st, "obs": _obs_dict(obs),
-                          "torch_rng": torch.get_rng_state()})
-            bar.update(1)
+    def step(k):      # the payload (at k_attach), the agent acts, the world moves, h learns, next goal
+        nonlocal obs
+        if k == k_attach and not st["attached"]:
+            arm.add_payload(cfg.payload.mass, cfg.payload.com_offset)
+            st["attached"] = True
+        obs = sim.step(agent.step(obs))
+        k += 1                                      # the step the world is at now
+        if online.step(obs, before_update=prequential) is not None:
+            recent = sum(st["sq"]) / len(st["sq"])
+            errs.append(t=obs.t, h_err=recent)
+            run.scalars(k, {"adapt/h_nmse_recent": recent, **online.last_stats})
+        if k % k_goal == 0 or k == total:
+            gi = (k - 1) // k_goal
+            e = float((obs.q_true - goals[min(gi, n_goals - 1)]).norm())
+            st["goal_results"].append([obs.t, e])
+            if k < total:
+                agent.set_goal(q_star=goals[min(k // k_goal, n_goals - 1)][None])
+
+    def log(k):
+        b = agent.belief
+        gq = goals[min((k - 1) // k_goal, n_goals - 1)]
+        with torch.no_grad():
+            v_hat = g_v(b.mu)
+        F = agent.free_energy.get("total", b.mu.new_zeros(1))
+        rec.append(t=obs.t, q=obs.q_true, qd=obs.qd_true, qdd=obs.qdd_true, mu=b.mu, mu1=b.mu1, mu2=b.mu2,
+                   a=obs.tau, v=obs.v_true, v_hat=v_hat, visible=obs.visible, F=F, goal=gq[None],
+                   err=(obs.q_true - gq).norm(dim=-1))
+        sc = free_energy_scalars(agent)
+        sc["goal/error"] = float((obs.q_true - gq).norm())
+        for j in range(n):
+            sc[f"belief/mu/{j}"] = float(b.mu[0, j]); sc[f"truth/q/{j}"] = float(obs.q_true[0, j])
+            sc[f"action/a{j}"] = float(obs.tau[0, j])
+        return sc
+
+    def state():
+        return {"sim": sim.get_state(), "agent": agent_state(agent), "h": h.state_dict(),
+                "online": online.state_dict(), "rec": rec.state_dict(), "errs": errs.state_dict(), "st": st,
+                "obs": _obs_dict(obs), "torch_rng": torch.get_rng_state()}
+
+    k = loop.run(f"adapt {cfg.h.kind}", step=step, log=log, state=state)
 
     ev = errs.stack()
     te, he = ev["t"].tolist(), ev["h_err"].tolist()

@@ -10,7 +10,6 @@ deviation of ``qdd`` over the same samples.
 from __future__ import annotations
 
 import math
-import time
 
 import torch
 
@@ -20,7 +19,8 @@ from .build import (agent_state, body_extras, build_agent, build_arm, build_osci
 from .learn import Observation as _Obs
 from .learn import obs_dict as _obs_dict
 from .learn import obtain_models
-from .runs import Recorder, Run, progress
+from .loop import StepLoop
+from .runs import Recorder, Run
 
 
 def free_energy_scalars(agent, prefix: str = "F/") -> dict:
@@ -42,6 +42,27 @@ def belief_scalars(agent, obs) -> dict:
     return sc
 
 
+def record_belief(rec, agent, obs, g_v, h, **extra) -> dict:
+    """One log point of ``B`` arms: append to ``rec`` the truth ``q, qd, qdd`` (B, n), the belief
+    ``mu, mu1, mu2`` (B, n), the action ``a`` (B, n), the true pixels ``v`` (B, 2), their
+    prediction ``v_hat = g_v(mu)``, ``visible`` (B,), the free energy ``F`` (B,) (zeros for an
+    agent without one), ``h_hat = h(a, mu, mu1)`` (B, n) and then ``extra``. Returns the
+    prediction errors ``pred_error/q``, ``/qd`` (mean |sensed - belief|), ``/v`` (mean pixel
+    distance over the visible arms; absent when none is) and ``/h`` (mean |mu2 - h_hat|)."""
+    b = agent.belief
+    with torch.no_grad():
+        v_hat = g_v(b.mu)
+        h_hat = h(torch.cat([obs.tau, b.mu, b.mu1], -1))
+    F = agent.free_energy.get("total", b.mu.new_zeros(b.mu.shape[:-1]))
+    rec.append(t=obs.t, q=obs.q_true, qd=obs.qd_true, qdd=obs.qdd_true, mu=b.mu, mu1=b.mu1, mu2=b.mu2,
+               a=obs.tau, v=obs.v_true, v_hat=v_hat, visible=obs.visible, F=F, h_hat=h_hat, **extra)
+    sc = {"pred_error/q": float((obs.q - b.mu).abs().mean()), "pred_error/qd": float((obs.qd - b.mu1).abs().mean())}
+    if bool(obs.visible.any()):
+        sc["pred_error/v"] = float((obs.v - v_hat)[obs.visible].norm(dim=-1).mean())
+    sc["pred_error/h"] = float((b.mu2 - h_hat).abs().mean())
+    return sc
+
+
 def run_perceive(cfg, run_dir=None) -> dict:
     run = Run(cfg, "perceive", run_dir=run_dir)
     dtype = torch_dtype(cfg.dtype)
@@ -58,8 +79,6 @@ def run_perceive(cfg, run_dir=None) -> dict:
 
     total = max(1, round(cfg.duration / dt))
     k_settle = round(cfg.settle / dt)
-    every_log = max(1, round(cfg.log_period / dt))
-    every_ckpt = max(1, round(cfg.checkpoint_period / dt))
     rec = Recorder()
     # running sums after settle: squared errors per order, and qdd moments for the spread
     acc = {"last_stop": torch.full((B,), -1e9, dtype=torch.float64)}
@@ -67,67 +86,59 @@ def run_perceive(cfg, run_dir=None) -> dict:
         acc[f"{tag}n"] = torch.zeros((), dtype=torch.float64)
         for key in ("se_q", "se_qd", "se_qdd", "s_qdd", "ss_qdd"):
             acc[f"{tag}{key}"] = torch.zeros(n, dtype=torch.float64)
-    k = 0
-    ckpt = run.load()
-    if ckpt is not None and "sim" in ckpt:
+    tau = None                  # (B, n) the oscillator's torque for the step from k to k + 1
+
+    def restore(ckpt):
+        nonlocal acc, obs
         sim.set_state(ckpt["sim"])
         osc.set_state(ckpt["osc"])
         load_agent_state(agent, ckpt["agent"])
         rec.load_state_dict(ckpt["rec"])
         acc = ckpt["acc"]
         obs = _Obs(**ckpt["obs"])
-        k = int(ckpt["step"])
-    run.open_writer(k)
-    t_acc = 0.0
-    with progress(total, cfg.progress, f"perceive {cfg.g_v.kind}/{cfg.h.kind}", initial=k) as bar:
-        while k < total:
-            t0 = time.perf_counter()
-            agent.step(obs, applied_action=obs.tau)
-            tau = osc.step(obs.q, obs.qd)
-            b = agent.belief
-            at_stop = ((obs.q_true <= arm.q_lower + 1e-6) | (obs.q_true >= arm.q_upper - 1e-6)).any(-1).cpu()
-            acc["last_stop"] = torch.where(at_stop, torch.full_like(acc["last_stop"], obs.t), acc["last_stop"])
-            if k >= k_settle:
-                e_q, e_qd, e_qdd = b.mu - obs.q_true, b.mu1 - obs.qd_true, b.mu2 - obs.qdd_true
-                # "free": arms that have not touched a joint stop in the last stop_window s (the
-                # end stop is an impact that the smooth model h of Eq. 22 does not contain, and
-                # the simulator's qdd_true there is the free acceleration, not the clamped one)
-                free = ((obs.t - acc["last_stop"]) > cfg.stop_window).to(e_q.device)
-                for tag, w in (("", None), ("free_", free)):
-                    m_ = e_q.new_ones(B) if w is None else w.to(e_q.dtype)
-                    acc[f"{tag}n"] += float(m_.sum())
-                    acc[f"{tag}se_q"] += ((e_q ** 2) * m_[:, None]).sum(0).double().cpu()
-                    acc[f"{tag}se_qd"] += ((e_qd ** 2) * m_[:, None]).sum(0).double().cpu()
-                    acc[f"{tag}se_qdd"] += ((e_qdd ** 2) * m_[:, None]).sum(0).double().cpu()
-                    acc[f"{tag}s_qdd"] += (obs.qdd_true * m_[:, None]).sum(0).double().cpu()
-                    acc[f"{tag}ss_qdd"] += (obs.qdd_true ** 2 * m_[:, None]).sum(0).double().cpu()
-            if k % every_log == 0:
-                with torch.no_grad():
-                    v_hat = g_v(b.mu)
-                    h_hat = h(torch.cat([obs.tau, b.mu, b.mu1], -1))
-                F = agent.free_energy.get("total", b.mu.new_zeros(B))
-                rec.append(t=obs.t, q=obs.q_true, qd=obs.qd_true, qdd=obs.qdd_true, mu=b.mu, mu1=b.mu1, mu2=b.mu2,
-                           a=obs.tau, v=obs.v_true, v_hat=v_hat, visible=obs.visible, F=F, h_hat=h_hat)
-                sc = belief_scalars(agent, obs)
-                sc["error/q"] = float((b.mu - obs.q_true).abs().mean())
-                sc["error/qd"] = float((b.mu1 - obs.qd_true).abs().mean())
-                sc["error/qdd"] = float((b.mu2 - obs.qdd_true).abs().mean())
-                sc["pred_error/q"] = float((obs.q - b.mu).abs().mean())
-                sc["pred_error/qd"] = float((obs.qd - b.mu1).abs().mean())
-                vis = obs.visible
-                if bool(vis.any()):
-                    sc["pred_error/v"] = float((obs.v - v_hat)[vis].norm(dim=-1).mean())
-                sc["pred_error/h"] = float((b.mu2 - h_hat).abs().mean())
-                sc["time/step_ms"] = 1e3 * t_acc / max(1, every_log if k else 1)
-                t_acc = 0.0
-                run.scalars(k, sc)
-            obs = sim.step(tau)
-            k += 1
-            t_acc += time.perf_counter() - t0
-            if k % every_ckpt == 0 or k == total:
-                run.save({"step": k, "sim": sim.get_state(), "osc": osc.get_state(), "agent": agent_state(agent),
-                          "rec": rec.state_dict(), "acc": acc, "obs": _obs_dict(obs)})
-            bar.update(1)
+
+    def infer(k):               # at step k: the agent infers, the oscillator picks tau, errors after settle
+        nonlocal tau
+        agent.step(obs, applied_action=obs.tau)
+        tau = osc.step(obs.q, obs.qd)
+        b = agent.belief
+        at_stop = ((obs.q_true <= arm.q_lower + 1e-6) | (obs.q_true >= arm.q_upper - 1e-6)).any(-1).cpu()
+        acc["last_stop"] = torch.where(at_stop, torch.full_like(acc["last_stop"], obs.t), acc["last_stop"])
+        if k >= k_settle:
+            e_q, e_qd, e_qdd = b.mu - obs.q_true, b.mu1 - obs.qd_true, b.mu2 - obs.qdd_true
+            # "free": arms that have not touched a joint stop in the last stop_window s (the
+            # end stop is an impact that the smooth model h of Eq. 22 does not contain, and
+            # the simulator's qdd_true there is the free acceleration, not the clamped one)
+            free = ((obs.t - acc["last_stop"]) > cfg.stop_window).to(e_q.device)
+            for tag, w in (("", None), ("free_", free)):
+                m_ = e_q.new_ones(B) if w is None else w.to(e_q.dtype)
+                acc[f"{tag}n"] += float(m_.sum())
+                acc[f"{tag}se_q"] += ((e_q ** 2) * m_[:, None]).sum(0).double().cpu()
+                acc[f"{tag}se_qd"] += ((e_qd ** 2) * m_[:, None]).sum(0).double().cpu()
+                acc[f"{tag}se_qdd"] += ((e_qdd ** 2) * m_[:, None]).sum(0).double().cpu()
+                acc[f"{tag}s_qdd"] += (obs.qdd_true * m_[:, None]).sum(0).double().cpu()
+                acc[f"{tag}ss_qdd"] += (obs.qdd_true ** 2 * m_[:, None]).sum(0).double().cpu()
+
+    def step(k):                # the world moves to step k + 1 under tau
+        nonlocal obs
+        obs = sim.step(tau)
+
+    def log(k):                 # the belief inferred at step k, before the world moved
+        b = agent.belief
+        pred = record_belief(rec, agent, obs, g_v, h)
+        sc = belief_scalars(agent, obs)
+        sc["error/q"] = float((b.mu - obs.q_true).abs().mean())
+        sc["error/qd"] = float((b.mu1 - obs.qd_true).abs().mean())
+        sc["error/qdd"] = float((b.mu2 - obs.qdd_true).abs().mean())
+        return {**sc, **pred}
+
+    def state():
+        return {"sim": sim.get_state(), "osc": osc.get_state(), "agent": agent_state(agent),
+                "rec": rec.state_dict(), "acc": acc, "obs": _obs_dict(obs)}
+
+    loop = StepLoop(run, total, dt, log_before_step=True)
+    loop.start(restore)
+    k = loop.run(f"perceive {cfg.g_v.kind}/{cfg.h.kind}", before=infer, step=step, log=log, state=state)
 
     def summary(tag):
         m = float(acc[f"{tag}n"])

@@ -18,7 +18,6 @@ success fraction among the others. ``success_fraction`` / ``n_success`` still co
 from __future__ import annotations
 
 import math
-import time
 
 import torch
 
@@ -26,8 +25,9 @@ from . import figures
 from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
 from .config import ConfigError
 from .learn import make_online_h, obtain_models
-from .perceive import _Obs, _obs_dict, belief_scalars
-from .runs import Recorder, Run, progress
+from .loop import StepLoop
+from .perceive import _Obs, _obs_dict, belief_scalars, record_belief
+from .runs import Recorder, Run
 
 
 def goal_box(arm, margin: float, margin_fraction: float = 0.0):
@@ -191,81 +191,68 @@ def run_reach(cfg, run_dir=None) -> dict:
     if cfg.learn_online and cfg.h.kind != "analytic":
         online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd)
     total = max(1, round(cfg.duration / dt))
-    every_log = max(1, round(cfg.log_period / dt))
-    every_ckpt = max(1, round(cfg.checkpoint_period / dt))
     rec = Recorder()
     # first time each arm entered the tolerance for good (reset when it leaves), -1 = not yet
     t_in = torch.full((B,), -1.0, dtype=torch.float64)
     hit_limit = torch.zeros(B, dtype=torch.bool)
-    k = 0
-    ckpt = run.load()
-    if ckpt is not None and "sim" in ckpt:
-        sim.set_state(ckpt["sim"])
-        load_agent_state(agent, ckpt["agent"])
-        rec.load_state_dict(ckpt["rec"])
-        t_in, hit_limit, k = ckpt["t_in"], ckpt["hit_limit"], int(ckpt["step"])
-        obs = _Obs(**ckpt["obs"])
-        if online is not None:
-            h.load_state_dict(ckpt["h"])
-            online.load_state_dict(ckpt["online"])
-            torch.set_rng_state(ckpt["torch_rng"])
-    run.open_writer(k)
-    # the MuJoCo world's camera: arm 0's frames (detection, g_v(mu)) to tensorboard and camera.gif
-    frames = None
-    if getattr(sim, "renderer", None) is not None:
-        from torch_aif.sim.mujoco_world import CameraFrames
-        frames = CameraFrames(sim, period=0.05)
+    err = inside = None     # (B,) goal error and whether it is within tol, at the current step
 
     def error(o):
         if kind == "joint":
             return (o.q_true - q_star).norm(dim=-1)
         return (o.v_true - v_star).norm(dim=-1)
 
-    t_acc = 0.0
-    with progress(total, cfg.progress, f"reach {kind} {cfg.g_v.kind}/{cfg.h.kind}", initial=k) as bar:
-        while k < total:
-            t0 = time.perf_counter()
-            a = agent.step(obs)
-            obs = sim.step(a)
-            k += 1
-            if online is not None and online.step(obs) is not None:
-                run.scalars(k, online.last_stats)
-            t_acc += time.perf_counter() - t0
-            if frames is not None and frames.due(k):
-                with torch.no_grad():
-                    frames.record(obs, g_v(agent.belief.mu[:1]), run.writer, k)
-            err = error(obs).detach().cpu().double()
-            inside = err < tol
-            t_in = torch.where(inside & (t_in < 0), torch.full_like(t_in, obs.t), t_in)
-            t_in = torch.where(~inside, torch.full_like(t_in, -1.0), t_in)
-            lim_eps = 1e-9
-            hit_limit |= ((obs.q_true <= arm.q_lower + lim_eps) | (obs.q_true >= arm.q_upper - lim_eps)).any(-1).cpu()
-            if k % every_log == 0 or k == total:
-                b = agent.belief
-                with torch.no_grad():
-                    v_hat = g_v(b.mu)
-                    h_hat = h(torch.cat([obs.tau, b.mu, b.mu1], -1))
-                F = agent.free_energy.get("total", b.mu.new_zeros(B))
-                rec.append(t=obs.t, q=obs.q_true, qd=obs.qd_true, qdd=obs.qdd_true, mu=b.mu, mu1=b.mu1, mu2=b.mu2,
-                           a=obs.tau, v=obs.v_true, v_hat=v_hat, visible=obs.visible, F=F, h_hat=h_hat, err=err)
-                sc = belief_scalars(agent, obs)
-                sc["goal/error_mean"] = float(err.mean())
-                sc["goal/fraction_within_tol"] = float(inside.double().mean())
-                sc["pred_error/q"] = float((obs.q - b.mu).abs().mean())
-                sc["pred_error/qd"] = float((obs.qd - b.mu1).abs().mean())
-                if bool(obs.visible.any()):
-                    sc["pred_error/v"] = float((obs.v - v_hat)[obs.visible].norm(dim=-1).mean())
-                sc["pred_error/h"] = float((b.mu2 - h_hat).abs().mean())
-                sc["time/step_ms"] = 1e3 * t_acc / every_log
-                t_acc = 0.0
-                run.scalars(k, sc)
-            if k % every_ckpt == 0 or k == total:
-                state = {"step": k, "sim": sim.get_state(), "agent": agent_state(agent), "rec": rec.state_dict(),
-                         "t_in": t_in, "hit_limit": hit_limit, "obs": _obs_dict(obs)}
-                if online is not None:
-                    state.update(h=h.state_dict(), online=online.state_dict(), torch_rng=torch.get_rng_state())
-                run.save(state)
-            bar.update(1)
+    def restore(ckpt):
+        nonlocal obs, t_in, hit_limit
+        sim.set_state(ckpt["sim"])
+        load_agent_state(agent, ckpt["agent"])
+        rec.load_state_dict(ckpt["rec"])
+        t_in, hit_limit, obs = ckpt["t_in"], ckpt["hit_limit"], _Obs(**ckpt["obs"])
+        if online is not None:
+            h.load_state_dict(ckpt["h"])
+            online.load_state_dict(ckpt["online"])
+            torch.set_rng_state(ckpt["torch_rng"])
+
+    def step(k):                 # the agent acts, the world moves to step k + 1, h learns online
+        nonlocal obs
+        obs = sim.step(agent.step(obs))
+        if online is not None and online.step(obs) is not None:
+            run.scalars(k + 1, online.last_stats)
+
+    def after(k):                # at step k: camera frames, goal error, time in tolerance, joint stops
+        nonlocal err, inside, t_in, hit_limit
+        if frames is not None and frames.due(k):
+            with torch.no_grad():
+                frames.record(obs, g_v(agent.belief.mu[:1]), run.writer, k)
+        err = error(obs).detach().cpu().double()
+        inside = err < tol
+        t_in = torch.where(inside & (t_in < 0), torch.full_like(t_in, obs.t), t_in)
+        t_in = torch.where(~inside, torch.full_like(t_in, -1.0), t_in)
+        lim_eps = 1e-9
+        hit_limit |= ((obs.q_true <= arm.q_lower + lim_eps) | (obs.q_true >= arm.q_upper - lim_eps)).any(-1).cpu()
+
+    def log(k):
+        pred = record_belief(rec, agent, obs, g_v, h, err=err)
+        sc = belief_scalars(agent, obs)
+        sc["goal/error_mean"] = float(err.mean())
+        sc["goal/fraction_within_tol"] = float(inside.double().mean())
+        return {**sc, **pred}
+
+    def state():
+        out = {"sim": sim.get_state(), "agent": agent_state(agent), "rec": rec.state_dict(),
+               "t_in": t_in, "hit_limit": hit_limit, "obs": _obs_dict(obs)}
+        if online is not None:
+            out.update(h=h.state_dict(), online=online.state_dict(), torch_rng=torch.get_rng_state())
+        return out
+
+    loop = StepLoop(run, total, dt, log_at_end=True)
+    loop.start(restore)
+    # the MuJoCo world's camera: arm 0's frames (detection, g_v(mu)) to tensorboard and camera.gif
+    frames = None
+    if getattr(sim, "renderer", None) is not None:
+        from torch_aif.sim.mujoco_world import CameraFrames
+        frames = CameraFrames(sim, period=0.05)
+    k = loop.run(f"reach {kind} {cfg.g_v.kind}/{cfg.h.kind}", step=step, log=log, state=state, after=after)
 
     if frames is not None:
         frames.write_gif(run.dir / "camera.gif")

@@ -1,0 +1,120 @@
+"""The step loop that ``reach``, ``adapt`` and ``perceive`` share (:class:`StepLoop`).
+
+Each of these experiments advances its simulation one step at a time, from step 0 (or from the
+step of its checkpoint) to ``total``, logs every ``log_period`` s of simulated time and
+checkpoints every ``checkpoint_period`` s and at the end. The loop holds what is the same in all
+three: the step counter, the two cadences, the wall-clock time per step (the tensorboard scalar
+``time/step_ms``), the progress bar, and resuming from / writing the checkpoint. The experiment
+passes in what is its own, as plain callables: what one step does, what a log point records and
+returns as scalars, and what its checkpoint holds (and how to put it back).
+
+It lives in its own module, next to :mod:`.runs` (run directories, tensorboard, checkpoint
+files), which it uses: ``runs`` knows nothing of steps.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Mapping
+
+from .runs import Run, progress
+
+
+class StepLoop:
+    """Steps ``k = start, ..., total - 1`` of one run; iteration ``k`` takes the world from step ``k``
+    to step ``k + 1``.
+
+    Args:
+        run: the :class:`~.runs.Run` (checkpoint file, tensorboard writer, ``cfg.progress``,
+            ``cfg.log_period``, ``cfg.checkpoint_period``).
+        total: the number of steps of the run.
+        dt: the simulation step [s]. Log points come every
+            ``every_log = max(1, round(cfg.log_period / dt))`` steps, checkpoints every
+            ``every_ckpt = max(1, round(cfg.checkpoint_period / dt))`` steps and at step ``total``.
+        log_before_step: log step ``k`` inside iteration ``k``, between ``before(k)`` and
+            ``step(k)``, when ``k % every_log == 0`` (``perceive``: the belief the agent inferred
+            at step ``k``, before the world moves). Default: log after ``step``, at the step
+            ``k + 1`` the world reached, when ``every_log`` divides it.
+        log_at_end: with the log after the step, also log step ``total`` when ``every_log`` does
+            not divide it (``reach``).
+
+    :meth:`start` resumes from the checkpoint (or not) and opens the tensorboard writer;
+    :meth:`run` then does, in iteration ``k`` (``log`` etc. are the experiment's callables)::
+
+        t0 = perf_counter()
+        before(k)                            # when given
+        log point k                          # if log_before_step and k % every_log == 0
+        step(k)
+        k += 1
+        step time += perf_counter() - t0
+        after(k)                             # when given (not timed)
+        log point k                          # if not log_before_step and
+                                             #    (k % every_log == 0 or log_at_end and k == total)
+        run.save({"step": k, **state()})     # if k % every_ckpt == 0 or k == total
+        progress bar + 1
+
+    A log point ``k``: ``sc = log(k)`` (the experiment records what it keeps and returns its
+    scalars, a dict), then ``sc["time/step_ms"]`` is set to ``1e3 * step time / every_log`` (the
+    step time summed since the previous log point; with ``log_before_step`` it includes the log
+    points in between), the step time is reset to 0 and ``run.scalars(k, sc)`` writes them.
+    The step time starts at 0 in every process (also when resuming).
+    """
+
+    def __init__(self, run: Run, total: int, dt: float, *, log_before_step: bool = False,
+                 log_at_end: bool = False):
+        self._run, self.total = run, total
+        self.every_log = max(1, round(run.cfg.log_period / dt))
+        self.every_ckpt = max(1, round(run.cfg.checkpoint_period / dt))
+        self.log_before_step, self.log_at_end = log_before_step, log_at_end
+        self.k = 0   # the step the world is at
+
+    def start(self, restore: Callable[[dict], None]) -> dict | None:
+        """Resume, then open the tensorboard writer at step :attr:`k`.
+
+        With ``cfg.resume`` and a checkpoint of this loop in the run directory (a dict with
+        ``"sim"``, as every ``state()`` of these experiments has) ``restore(ckpt)`` puts the
+        experiment's state back and :attr:`k` becomes ``ckpt["step"]``. The writer then drops the
+        events of the steps after :attr:`k` (see :meth:`~.runs.Run.open_writer`). Returns the
+        checkpoint it resumed from, ``None`` for a fresh start (``k = 0``)."""
+        ckpt = self._run.load()
+        if ckpt is None or "sim" not in ckpt:
+            ckpt = None
+        else:
+            restore(ckpt)
+            self.k = int(ckpt["step"])
+        self._run.open_writer(self.k)
+        return ckpt
+
+    def run(self, desc: str, *, step: Callable[[int], None], log: Callable[[int], dict],
+            state: Callable[[], Mapping[str, Any]], before: Callable[[int], None] | None = None,
+            after: Callable[[int], None] | None = None) -> int:
+        """Run the iterations from :attr:`k` to ``total`` in the order of the class docstring
+        (``desc``: the progress bar's label); returns the final step (``total``)."""
+        run, total, k = self._run, self.total, self.k
+        t_step = 0.0
+
+        def log_point(k):
+            nonlocal t_step
+            sc = log(k)
+            sc["time/step_ms"] = 1e3 * t_step / self.every_log
+            t_step = 0.0
+            run.scalars(k, sc)
+
+        with progress(total, run.cfg.progress, desc, initial=k) as bar:
+            while k < total:
+                t0 = time.perf_counter()
+                if before is not None:
+                    before(k)
+                if self.log_before_step and k % self.every_log == 0:
+                    log_point(k)
+                step(k)
+                k += 1
+                t_step += time.perf_counter() - t0
+                if after is not None:
+                    after(k)
+                if not self.log_before_step and (k % self.every_log == 0 or (self.log_at_end and k == total)):
+                    log_point(k)
+                if k % self.every_ckpt == 0 or k == total:
+                    run.save({"step": k, **state()})
+                bar.update(1)
+        self.k = k
+        return k
