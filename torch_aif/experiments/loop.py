@@ -73,7 +73,8 @@ class StepLoop:
         With ``cfg.resume`` and a checkpoint of this loop in the run directory (a dict with
         ``"sim"``, as every ``state()`` of these experiments has) ``restore(ckpt)`` puts the
         experiment's state back and :attr:`k` becomes ``ckpt["step"]``. The writer then drops the
-        events of the steps after :attr:`k` (see :meth:`~.runs.Run.open_writer`). Returns the
+        events of the steps after :attr:`k`, and with ``log_before_step`` those of :attr:`k` too
+        (they are logged again in iteration :attr:`k`; see :meth:`~.runs.Run.open_writer`). Returns the
         checkpoint it resumed from, ``None`` for a fresh start (``k = 0``)."""
         ckpt = self._run.load()
         if ckpt is None or "sim" not in ckpt:
@@ -81,7 +82,7 @@ class StepLoop:
         else:
             restore(ckpt)
             self.k = int(ckpt["step"])
-        self._run.open_writer(self.k)
+        self._run.open_writer(self.k, keep_start=not self.log_before_step)
         return ckpt
 
     def run(self, desc: str, *, step: Callable[[int], None], log: Callable[[int], dict],

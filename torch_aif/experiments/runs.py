@@ -234,17 +234,20 @@ class Run:
         return body
 
     # -------------------------------------------------------------- tensorboard
-    def open_writer(self, start_step: int = 0) -> None:
+    def open_writer(self, start_step: int = 0, keep_start: bool = True) -> None:
         """Open the tensorboard writer. Resuming from the checkpoint of step ``start_step``: the
-        events of steps after it (written by the killed run past its last checkpoint) are purged;
-        those of ``start_step`` itself are kept, since every experiment logs a step's scalars
-        before it checkpoints that step (purging from ``start_step`` lost them: a resumed run had
-        one held-out point and one loss point fewer than an uninterrupted one)."""
+        events of steps after it (written by the killed run past its last checkpoint) are purged.
+        ``keep_start=True``: those of ``start_step`` itself are kept, for an experiment that logs
+        a step's scalars before it checkpoints that step (purging from ``start_step`` lost them: a
+        resumed run had one held-out point and one loss point fewer than an uninterrupted one).
+        ``keep_start=False``: they are purged too, for one that logs step ``k`` after the
+        checkpoint of step ``k`` (``perceive``: it logs the belief of step ``k`` before the world
+        moves on), which would otherwise write them twice."""
         if not self.cfg.tensorboard:
             return
         from torch.utils.tensorboard import SummaryWriter
-        self.writer = SummaryWriter(log_dir=str(self.dir / "tb"),
-                                    purge_step=start_step + 1 if start_step > 0 else None)
+        purge = (start_step + 1 if keep_start else start_step) if start_step > 0 else None
+        self.writer = SummaryWriter(log_dir=str(self.dir / "tb"), purge_step=purge)
         if start_step == 0:
             self.writer.add_text("config", "```\n" + self.config_yaml + "\n```", 0)
 

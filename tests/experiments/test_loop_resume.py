@@ -1,0 +1,72 @@
+"""Resume between two checkpoints: reach, adapt and perceive (the experiments of
+``torch_aif.experiments.loop.StepLoop``) are interrupted after a log point that follows a
+checkpoint, then resumed; the resumed run's tensorboard scalars equal an uninterrupted run's
+(every tag, step and value; wall-clock timings compared by step only), as issue 14 asks.
+
+The interruption is a ``KeyboardInterrupt`` raised inside ``Run.scalars`` right after the writer
+was flushed, the worst case of a real crash: the killed run's events past its last checkpoint are
+on disk and must be purged, not duplicated. Analytic models, so no learning stage runs.
+"""
+import pytest
+
+from torch_aif.experiments import cli
+
+from .conftest import TINY
+
+# 0.05 s at dt 0.002: 25 steps, a log point every 2 steps, a checkpoint every 5
+COMMON = [*TINY, "predictor=analytic", "tensorboard=true", "checkpoint_period=0.01"]
+CASES = {
+    "reach": ["duration=0.05", "goal.q=[0.1,-0.1]", "goal.n_random=1"],
+    "perceive": ["duration=0.05", "settle=0.02", "batch=2"],
+    "adapt": ["h=inertial", "duration=0.05", "attach_at=0.02", "goal_period=0.02", "online.sample_period=0.004",
+              "online.update_period=0.02", "online.recent_window=0.008"],
+}
+
+
+def _run(experiment, out, name, args):
+    from importlib import import_module
+    fn = getattr(import_module(f"torch_aif.experiments.{experiment}"), f"run_{experiment}")
+    return cli.main(experiment, fn, [f"out_dir={out}", f"name={name}", "threads=0", *COMMON, *args])
+
+
+def _tb_scalars(run_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    ea = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
+    ea.Reload()
+    return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", sorted(CASES))
+def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp_path, monkeypatch, experiment):
+    from torch_aif.experiments import runs
+    args = CASES[experiment]
+    assert _run(experiment, tmp_path, "ref", args) == 0
+
+    real_save, real_scalars, saved = runs.Run.save, runs.Run.scalars, []
+
+    def save(self, state):
+        real_save(self, state)
+        saved.append(state["step"])
+
+    def scalars(self, step, values):
+        real_scalars(self, step, values)
+        if len(saved) == 2 and step > saved[-1] - 1 and any(k.startswith("time/") for k in values):
+            # the first log point at or after the 2nd checkpoint's step: on disk, then the crash
+            self.writer.flush()
+            raise KeyboardInterrupt("simulated crash")
+    monkeypatch.setattr(runs.Run, "save", save)
+    monkeypatch.setattr(runs.Run, "scalars", scalars)
+    with pytest.raises(KeyboardInterrupt):
+        _run(experiment, tmp_path, "crash", args)
+    monkeypatch.undo()
+    crashed = tmp_path / experiment / "crash"
+    assert not (crashed / "metrics.json").exists()
+    assert _run(experiment, tmp_path, "crash", args) == 0
+
+    a, b = _tb_scalars(tmp_path / experiment / "ref"), _tb_scalars(crashed)
+    assert sorted(a) == sorted(b)
+    for tag in a:
+        assert [s for s, _ in b[tag]] == [s for s, _ in a[tag]], tag
+        if not (tag.startswith("time/") or tag.endswith("_ms")):
+            assert b[tag] == a[tag], tag
