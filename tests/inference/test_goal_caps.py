@@ -113,7 +113,7 @@ def test_compiled_agent_with_caps_matches_eager():
     g_v, h = learners.analytic_g_v(arm, robot.default_camera(arm)), learners.analytic_h(arm)
     cfg = AgentConfig(torque_limit=[20.0, 8.0], goal_max_speed=[0.3, 5.0], goal_max_accel=[2.0, 50.0])
     eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
-    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, options={"cpp.vec_isa_ok": False})
     q = torch.tensor([[0.2, -0.1], [-0.5, 0.4]], dtype=DT)
     for ag in (eager, fast):
         ag.reset(q.clone())
@@ -220,12 +220,20 @@ def test_agent_passes_limits_to_image_goals_only():
 
 @pytest.mark.slow
 def test_compiled_agent_with_limit_weighted_image_goal_matches_eager():
+    """The limit weighting traced into the compiled step, on the 3-DOF arm's joint limits. The
+    models are small tanh networks instead of the analytic ones: what is checked here is the
+    goal's part of the step (the weights of :func:`test_limit_weights_and_unchanged_direction_away_from_the_limits`
+    in the pseudo-inverse), and the analytic models' graph took ~2 minutes to compile. Compiled
+    without Inductor's SIMD vectorisation (the same operations as scalar loops): 44 s instead of
+    84 s here, most of it the image goal's own graph."""
     from torch_aif.inference.fast import FastAgent
-    arm, g_v, limits = _image_goal_setup()
-    h = learners.analytic_h(arm)
+    arm, _, limits = _image_goal_setup()
+    torch.manual_seed(0)
+    g_v = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 2)).to(DT)
+    h = torch.nn.Sequential(torch.nn.Linear(9, 16), torch.nn.Tanh(), torch.nn.Linear(16, 3)).to(DT)
     cfg = AgentConfig(torque_limit=arm.effort_limit.tolist(), image_limit_margin=0.3)
     eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
-    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, options={"cpp.vec_isa_ok": False})
     q = torch.tensor([[2.35, 0.1, -1.85], [0.2, -0.3, 0.4]], dtype=DT)      # arm 0 inside the margins
     v_star = g_v(torch.tensor([[0.3, 0.2, -0.4]], dtype=DT)).detach()[0]
     for ag in (eager, fast):

@@ -73,7 +73,9 @@ def test_integral_removes_the_steady_state_error_of_a_biased_h():
     h = _Biased(learners.analytic_h(arm), torch.tensor([0.5, -0.5], dtype=DT))
     goals = torch.tensor([[0.1, -0.1], [0.8, 0.6], [-0.9, 1.2], [1.5, -0.7]], dtype=DT)
     final = {}
-    for ki in (0.0, 1.0):
+    # steps per run: the proportional arms have settled at ~b / Kp by 2.5 s (0.021 rad from 2.0 s
+    # on, measured); the integral needs its ~3 s (the largest error 2.5e-3 rad at 3.5 s, 4e-4 at 4 s)
+    for ki, steps in ((0.0, 2500), (1.0, 4000)):
         sim = sim_mod.Simulator(arm, cam, batch_shape=(4,), integrator="semi_implicit_euler",
                                 true_acceleration=False, seed=1)
         obs = sim.reset()
@@ -81,7 +83,7 @@ def test_integral_removes_the_steady_state_error_of_a_biased_h():
         agent = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
         agent.reset(obs.q.clone())
         agent.set_goal(q_star=goals)
-        for _ in range(4000):
+        for _ in range(steps):
             obs = sim.step(agent.step(obs))
         final[ki] = (obs.q_true - goals).abs().max(-1).values
     # proportional only: the bias shows as ~ b / Kp = 0.02 rad; with the integral it is gone

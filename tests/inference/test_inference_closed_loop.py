@@ -23,6 +23,16 @@ slow = pytest.mark.slow
 DT = torch.float64
 
 
+def fast_agent(**kw):
+    """The compiled agent without Inductor's SIMD vectorisation (``cpp.vec_isa_ok=False``).
+
+    The same graph and the same operations, compiled to scalar C++ loops: the analytic models'
+    float64 graph (RNEA, CRBA, the camera and their derivatives) compiled in 83-89 s instead of
+    188-206 s cold (one 20-arm joint-goal agent, 2 cores shared with other jobs, measured), and
+    stepped no slower (0.9-1.1 ms against 1.6 ms). This module compiles five such graphs."""
+    return FastAgent(**kw, options={"cpp.vec_isa_ok": False})
+
+
 @pytest.fixture(scope="module")
 def world():
     arm = robot.Arm.from_urdf(robot.DEFAULT_URDF, dtype=DT)
@@ -64,7 +74,7 @@ def reach(world, q_goals, v_goals, noise=None, form="attractor", T=5000, stop_wh
           hold=300, agent_cls=ActiveInferenceAgent):
     """Run one batched simulation: joint goals (J, n) then image goals (I, 2). Returns numbers.
 
-    ``agent_cls=FastAgent`` steps the compiled agent (the eager agent's numbers,
+    ``agent_cls=fast_agent`` steps the compiled agent (the eager agent's numbers,
     tests/inference/test_fast.py; 2 ms instead of 37 ms a step at batch 20 with the analytic
     models, measured): the long batched protocols use it, the paper-goal run the eager agent."""
     arm, cam, g_v, h = world
@@ -152,7 +162,7 @@ def test_reach_random_joint_and_image_goals(world, noisy):
     arm, cam, g_v, h = world
     qj, vi = random_goals(arm, g_v, 20, 10)
     noise = sim_mod.SensorNoise(q=0.01, qd=0.05, v=1.0) if noisy else None
-    r = reach(world, qj, vi, noise=noise, stop_when_settled=True, agent_cls=FastAgent)
+    r = reach(world, qj, vi, noise=noise, stop_when_settled=True, agent_cls=fast_agent)
     summary(f"attractor prior, {'noisy' if noisy else 'noise-free'}", r)
     assert not r["diverged"].any()
     assert (r["final"][:20] < 0.01).all()
@@ -167,7 +177,7 @@ def test_static_prior_form_fails_as_documented(world):
     qj, vi = random_goals(arm, g_v, 20, 0)
     qj = torch.cat([torch.tensor([[0.1, -0.1]], dtype=DT), qj[:9]])
     r = reach(world, qj, qj.new_zeros(0, 2), form="static", T=3000,   # 3 s: the arms are on their stops by then
-              agent_cls=FastAgent)
+              agent_cls=fast_agent)
     summary("static prior on mu, noise-free", r)
     print(f"static prior: diverged {int(r['diverged'].sum())}/{len(qj)}, final errors {r['final'].tolist()}")
     # the failure the README documents (and the reason the attractor form is the default): no

@@ -17,7 +17,6 @@ Layout (one group per sub-tree, see ``configs/``)::
 """
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import math
 from dataclasses import dataclass, field
