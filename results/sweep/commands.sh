@@ -1,19 +1,31 @@
 #!/usr/bin/env bash
-# Regenerates results/sweep/paper_seeds/: the paper protocol for seeds 0-4 with the mlp and the gp
-# (the default launcher, launcher=local: one job per core), then per job its metrics.json,
-# config.yaml and its stages' metrics (<stage>_metrics.json), and the sweep's log. A killed sweep
-# rerun with the same command skips the finished jobs. ~6-15 min per job on a shared 2-core machine.
-# (lwpr, the third of issue 12's predictors, was started and stopped in the committed sweep: add
-# it with predictor=mlp,gp,lwpr.)
+# Regenerates results/sweep/paper_seeds/ and results/sweep/adapt_seeds/ with the default launcher
+# (launcher=local: one job per core), then per job its metrics.json and config.yaml (paper: also
+# its stages' metrics, <stage>_metrics.json), and each sweep's log. A killed sweep rerun with the
+# same command skips the finished jobs.
+# paper: the protocol for seeds 0-4 with the mlp, the gp and lwpr; ~6-15 min per mlp/gp job and
+# ~40 min per lwpr job on a shared 2-core machine (the mlp and gp jobs ran first, as
+# predictor=mlp,gp; lwpr was added to the same sweep a session later: the log shows them skipped).
+# adapt: a 0.5 kg payload at 5 s of 25 s, models learned in each job, seeds 0-2, mlp and gp.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false name=s12_paper5
+python train/paper.py -m predictor=mlp,gp,lwpr seed=0,1,2,3,4 figures=false progress=false name=s12_paper5
 src=runs/paper/s12_paper5 out=results/sweep/paper_seeds
 for j in "$src"/predictor=*; do
   d="$out/$(basename "$j")"
   mkdir -p "$d"
   cp "$j/metrics.json" "$j/config.yaml" "$d/"
   for st in learn perceive reach_joint reach_image; do cp "$j/$st/metrics.json" "$d/${st}_metrics.json"; done
+done
+cp "$src/sweep.log" "$out/sweep.log"
+
+python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false name=s13_adapt3
+src=runs/adapt/s13_adapt3 out=results/sweep/adapt_seeds
+for j in "$src"/predictor=*; do
+  [ -f "$j/metrics.json" ] || continue
+  d="$out/$(basename "$j")"
+  mkdir -p "$d"
+  cp "$j/metrics.json" "$j/config.yaml" "$d/"
 done
 cp "$src/sweep.log" "$out/sweep.log"
 python train/readme_tables.py

@@ -230,22 +230,77 @@ def _mean_ci(vals: list[float], digits: int = 2) -> str:
     return sig(m, digits) if lo is None else f"{sig(m, digits)} [{sig(lo, digits)}, {sig(hi, digits)}]"
 
 
+def _seed_jobs(res: Results, folder: str) -> list[tuple[str, list[tuple[int, str]]]]:
+    """The jobs of a sweep over ``predictor`` and ``seed`` kept in ``results/<folder>/``, one
+    ``predictor=<kind>,seed=<s>/metrics.json`` each: ``[(kind, [(seed, job folder), ...]), ...]``,
+    kinds in the order mlp, gp, lwpr (then others), seeds ascending."""
+    jobs: dict[str, list[tuple[int, str]]] = {}
+    for rel in res.glob(f"{folder}/*/metrics.json"):
+        m = re.fullmatch(re.escape(folder) + r"/predictor=(\w+),seed=(\d+)/metrics\.json", rel)
+        if m:
+            jobs.setdefault(m.group(1), []).append((int(m.group(2)), rel.rsplit("/", 1)[0]))
+    if not jobs:
+        raise MissingResult(f"missing results file: results/{folder}/predictor=<kind>,seed=<s>/metrics.json")
+    order = ("mlp", "gp", "lwpr")
+    return [(k, sorted(jobs[k])) for k in sorted(jobs, key=lambda k: order.index(k) if k in order else 9)]
+
+
+def _columns_table(cols: list[tuple[str, list[str]]], names: list[str]) -> str:
+    """A table with one row per quantity (``names``) and one column per ``(label, cells)``."""
+    return markdown([""] + [c[0] for c in cols], [[n] + [c[1][k] for c in cols] for k, n in enumerate(names)])
+
+
+def block_adapt_seeds(res: Results) -> str:
+    """Adaptation over seeds (``python train/adapt.py -m predictor=mlp,gp seed=0,1,2``, models
+    learned in each job, kept as ``results/sweep/adapt_seeds/predictor=<kind>,seed=<s>/metrics.json``):
+    per predictor the runs whose prequential ``h`` error came back within ``recovery_factor`` of
+    its pre-payload level, the recovery time (mean over those), the error levels (mean [95 %
+    interval] over seeds), the change detector's first detection, and the joint goals reached
+    before / after the payload summed over seeds. (No wall-time row: two of the committed jobs were
+    paused for 28 min while they ran, and their ``wall_time_s`` includes it.)"""
+    cols = []
+    for kind, runs in _seed_jobs(res, "sweep/adapt_seeds"):
+        p = [res.json(f"{d}/metrics.json") for _, d in runs]
+        rec = [x["recovery_time_s"] for x in p if x["recovery_time_s"] is not None]
+        first = [x["changes_detected_at_s"][0] for x in p if x["changes_detected_at_s"]]
+
+        def goals(x, after):
+            flags = [t > x["attach_at_s"] for t in x["goal_times"]]
+            n = sum(flags) if after else len(flags) - sum(flags)
+            frac = x["reach_success_after" if after else "reach_success_before"]
+            return (round(frac * n) if n else 0), n
+
+        def summed(after):
+            ks = [goals(x, after) for x in p]
+            return f"{sum(a for a, _ in ks)}/{sum(b for _, b in ks)} (per seed {', '.join(str(a) for a, _ in ks)})"
+        cells = [
+            f"{len(rec)}/{len(p)}" + (f", mean {sig(sum(rec) / len(rec))} s" if rec else ""),
+            _mean_ci([x["h_err_pre"] for x in p]),
+            _mean_ci([x["h_err_peak_after"] for x in p]),
+            _mean_ci([x["h_err_final"] for x in p]),
+            (f"{len(first)}/{len(p)} runs, first at " + "-".join(sorted({f"{t:.2f}" for t in (min(first), max(first))}))
+             + " s" if first else "none"),
+            summed(False), summed(True),
+        ]
+        cols.append((f"{kind}, seeds {','.join(str(s) for s, _ in runs)}", cells))
+    names = ["`h` error back within 1.5x of its pre-payload level (runs), recovery time",
+             "pre-payload recent `h` nMSE, mean [95 % interval]",
+             "peak recent `h` nMSE after the payload",
+             "final recent `h` nMSE",
+             "change declared (payload at 5 s)",
+             "joint goals within 0.01 rad before the payload (summed)",
+             "joint goals within 0.01 rad after the payload (summed)"]
+    return _columns_table(cols, names)
+
+
 def block_paper_seeds(res: Results) -> str:
     """The paper protocol over seeds (``python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4``,
     kept as ``results/sweep/paper_seeds/predictor=<kind>,seed=<s>/``: the job's ``metrics.json``
     and its stages' ``*_metrics.json``): per predictor the mean over seeds with its 95 % interval,
     and the goals reached summed over seeds, counted from the reach stages' own metrics (home goal
     + 20 joint goals and 10 image goals per seed)."""
-    jobs: dict[str, list[tuple[int, str]]] = {}
-    for rel in res.glob("sweep/paper_seeds/*/metrics.json"):
-        m = re.fullmatch(r"sweep/paper_seeds/predictor=(\w+),seed=(\d+)/metrics\.json", rel)
-        if m:
-            jobs.setdefault(m.group(1), []).append((int(m.group(2)), rel.rsplit("/", 1)[0]))
-    if not jobs:
-        raise MissingResult("missing results file: results/sweep/paper_seeds/predictor=<kind>,seed=<s>/metrics.json")
     cols = []
-    for kind in sorted(jobs, key=lambda k: ("mlp", "gp", "lwpr").index(k) if k in ("mlp", "gp", "lwpr") else 9):
-        runs = sorted(jobs[kind])
+    for kind, runs in _seed_jobs(res, "sweep/paper_seeds"):
         p = [res.json(f"{d}/metrics.json") for _, d in runs]
         j = [res.json(f"{d}/reach_joint_metrics.json") for _, d in runs]
         i = [res.json(f"{d}/reach_image_metrics.json") for _, d in runs]
@@ -270,7 +325,7 @@ def block_paper_seeds(res: Results) -> str:
              "joint goals within 0.01 rad after 5 s (home goal + 20, summed over seeds)",
              "image goals within 2 px (10 per seed, summed)",
              "mean wall time of a job (2 jobs at once, shared machine)"]
-    return markdown([""] + [c[0] for c in cols], [[n] + [c[1][k] for c in cols] for k, n in enumerate(names)])
+    return _columns_table(cols, names)
 
 
 #: notes on kept runs that their metrics do not say (the code they ran at)
@@ -647,6 +702,7 @@ def block_pinocchio(res: Results) -> str:
 BLOCKS: dict[str, Callable[[Results], str]] = {
     "paper_head": block_paper_head,
     "paper_seeds": block_paper_seeds,
+    "adapt_seeds": block_adapt_seeds,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
