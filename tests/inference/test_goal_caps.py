@@ -107,13 +107,15 @@ def test_experiments_fill_the_caps_from_the_body(urdf):
 
 @pytest.mark.slow
 def test_compiled_agent_with_caps_matches_eager():
-    """The caps are part of the goal's static key (tuples of floats): traced, and the same numbers."""
-    from torch_aif.inference.fast import FastAgent
+    """The caps are part of the goal's static key (tuples of floats): traced, and the same numbers.
+    Compiled without SIMD vectorisation (``SCALAR_LOOP_OPTIONS``: the same operations, about half
+    the compile time of the analytic models' graph)."""
+    from torch_aif.inference.fast import SCALAR_LOOP_OPTIONS, FastAgent
     arm = robot.Arm.from_urdf(robot.DEFAULT_URDF, dtype=DT)
     g_v, h = learners.analytic_g_v(arm, robot.default_camera(arm)), learners.analytic_h(arm)
     cfg = AgentConfig(torque_limit=[20.0, 8.0], goal_max_speed=[0.3, 5.0], goal_max_accel=[2.0, 50.0])
     eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
-    fast = FastAgent(g_v=g_v, h=h, config=cfg, options={"cpp.vec_isa_ok": False})
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, options=SCALAR_LOOP_OPTIONS)
     q = torch.tensor([[0.2, -0.1], [-0.5, 0.4]], dtype=DT)
     for ag in (eager, fast):
         ag.reset(q.clone())
@@ -226,14 +228,14 @@ def test_compiled_agent_with_limit_weighted_image_goal_matches_eager():
     in the pseudo-inverse), and the analytic models' graph took ~2 minutes to compile. Compiled
     without Inductor's SIMD vectorisation (the same operations as scalar loops): 44 s instead of
     84 s here, most of it the image goal's own graph."""
-    from torch_aif.inference.fast import FastAgent
+    from torch_aif.inference.fast import SCALAR_LOOP_OPTIONS, FastAgent
     arm, _, limits = _image_goal_setup()
     torch.manual_seed(0)
     g_v = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 2)).to(DT)
     h = torch.nn.Sequential(torch.nn.Linear(9, 16), torch.nn.Tanh(), torch.nn.Linear(16, 3)).to(DT)
     cfg = AgentConfig(torque_limit=arm.effort_limit.tolist(), image_limit_margin=0.3)
     eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
-    fast = FastAgent(g_v=g_v, h=h, config=cfg, options={"cpp.vec_isa_ok": False})
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, options=SCALAR_LOOP_OPTIONS)
     q = torch.tensor([[2.35, 0.1, -1.85], [0.2, -0.3, 0.4]], dtype=DT)      # arm 0 inside the margins
     v_star = g_v(torch.tensor([[0.3, 0.2, -0.4]], dtype=DT)).detach()[0]
     for ag in (eager, fast):

@@ -17,20 +17,20 @@ import torch_aif.robot as robot  # noqa: E402
 import torch_aif.sim as sim_mod  # noqa: E402
 
 from torch_aif.inference import ActiveInferenceAgent, AgentConfig  # noqa: E402
-from torch_aif.inference.fast import FastAgent  # noqa: E402
+from torch_aif.inference.fast import SCALAR_LOOP_OPTIONS, FastAgent  # noqa: E402
 
 slow = pytest.mark.slow
 DT = torch.float64
 
 
 def fast_agent(**kw):
-    """The compiled agent without Inductor's SIMD vectorisation (``cpp.vec_isa_ok=False``).
+    """The compiled agent without Inductor's SIMD vectorisation (``SCALAR_LOOP_OPTIONS``).
 
     The same graph and the same operations, compiled to scalar C++ loops: the analytic models'
     float64 graph (RNEA, CRBA, the camera and their derivatives) compiled in 83-89 s instead of
     188-206 s cold (one 20-arm joint-goal agent, 2 cores shared with other jobs, measured), and
     stepped no slower (0.9-1.1 ms against 1.6 ms). This module compiles five such graphs."""
-    return FastAgent(**kw, options={"cpp.vec_isa_ok": False})
+    return FastAgent(**kw, options=SCALAR_LOOP_OPTIONS)
 
 
 @pytest.fixture(scope="module")

@@ -221,7 +221,6 @@ def block_paper_head(res: Results) -> str:
     return _paper_columns(res, [(f"{s.rsplit('_', 1)[1]}, HEAD", s) for s in stems])
 
 
-
 def _mean_ci(vals: list[float], digits: int = 2) -> str:
     """``"mean [low, high]"``: the mean over seeds and its 95 % Student-t interval
     (:func:`torch_aif.experiments.stats.mean_std_ci`)."""

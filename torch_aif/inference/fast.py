@@ -170,6 +170,13 @@ BACKENDS = ("inductor", "dynamo")
 _STACK_OPTION = "aot_inductor.allow_stack_allocation"
 TRACED_INDUCTOR_OPTIONS = {"size_asserts": False, "cpp_wrapper": True, _STACK_OPTION: True}
 
+#: ``FastAgent(..., options=SCALAR_LOOP_OPTIONS)``: Inductor's SIMD vectorisation off, the same
+#: operations compiled as scalar C++ loops. On a large graph (the analytic models' RNEA, CRBA and
+#: camera with their derivatives, float64) most of the cold compile is the vectoriser's code
+#: generation: 83-89 s instead of 188-206 s, and the batch-20 step no slower (docs/perf_notes.md).
+#: Not the default: the MLP agent's batch-1 step has not been benchmarked with it.
+SCALAR_LOOP_OPTIONS = {"cpp.vec_isa_ok": False}
+
 _aten = torch.ops.aten
 _STRUCTURE_EPOCH = [0]      # bumped whenever any nn.Module registers a parameter/buffer/submodule
 _HOOKS_INSTALLED = [False]
