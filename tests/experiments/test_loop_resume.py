@@ -1,11 +1,14 @@
 """Resume between two checkpoints: reach, adapt and perceive (the experiments of
 ``torch_aif.experiments.loop.StepLoop``) are interrupted after a log point that follows a
 checkpoint, then resumed; the resumed run's tensorboard scalars equal an uninterrupted run's
-(every tag, step and value; wall-clock timings compared by step only), as issue 14 asks.
+(every tag, step and value; wall-clock timings compared by step only), as issue 14 asks, the
+final log point (``log_at_end``) included: in each case the cadence alone skips the last step
+logged (step 25).
 
 The interruption is a ``KeyboardInterrupt`` raised inside ``Run.scalars`` right after the writer
 was flushed, the worst case of a real crash: the killed run's events past its last checkpoint are
-on disk and must be purged, not duplicated. Analytic models, so no learning stage runs.
+on disk and must be purged, not duplicated. Analytic models, except adapt's ``h``, which it
+learns online (``h=inertial``, after a short learning stage).
 """
 import pytest
 
@@ -13,11 +16,12 @@ from torch_aif.experiments import cli
 
 from .conftest import TINY
 
-# 0.05 s at dt 0.002: 25 steps, a log point every 2 steps, a checkpoint every 5
+# 0.05 s at dt 0.002: 25 steps, a log point every 2 steps and at step 25 (reach, adapt: log_at_end), a
+# checkpoint every 5; perceive 0.052 s: 26 steps, its beliefs of steps 0, 2, ..., 24 and 25 (log_at_end)
 COMMON = [*TINY, "predictor=analytic", "tensorboard=true", "checkpoint_period=0.01"]
 CASES = {
     "reach": ["duration=0.05", "goal.q=[0.1,-0.1]", "goal.n_random=1"],
-    "perceive": ["duration=0.05", "settle=0.02", "batch=2"],
+    "perceive": ["duration=0.052", "settle=0.02", "batch=2"],
     "adapt": ["h=inertial", "duration=0.05", "attach_at=0.02", "goal_period=0.02", "online.sample_period=0.004",
               "online.update_period=0.02", "online.recent_window=0.008"],
 }
@@ -66,6 +70,7 @@ def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp
 
     a, b = _tb_scalars(tmp_path / experiment / "ref"), _tb_scalars(crashed)
     assert sorted(a) == sorted(b)
+    assert a["time/step_ms"][-1][0] == 25      # the last log point, by log_at_end
     for tag in a:
         assert [s for s, _ in b[tag]] == [s for s, _ in a[tag]], tag
         if not (tag.startswith("time/") or tag.endswith("_ms")):

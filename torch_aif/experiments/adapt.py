@@ -62,7 +62,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
     goals = random_joint_goals(arm, n_goals, cfg.goal_margin, torch.Generator().manual_seed(cfg.seed + 99),
                                cfg.goal_margin_fraction)
 
-    total = round(cfg.duration / dt)
+    total = max(1, round(cfg.duration / dt))
     k_attach = round(cfg.attach_at / dt)
     k_goal = max(1, round(cfg.goal_period / dt))
     window = max(1, round(cfg.online.recent_window / cfg.online.sample_period))
@@ -84,7 +84,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
         obs = _Obs(**ckpt["obs"])
         torch.set_rng_state(ckpt["torch_rng"])
 
-    loop = StepLoop(run, total, dt)
+    loop = StepLoop(run, total, dt, log_at_end=True)   # the final step is a log point too
     ckpt = loop.start(restore)
     agent.set_goal(q_star=goals[min(loop.k // k_goal, n_goals - 1)][None])
     if ckpt is not None:

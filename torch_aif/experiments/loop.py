@@ -1,12 +1,13 @@
 """The step loop that ``reach``, ``adapt`` and ``perceive`` share (:class:`StepLoop`).
 
 Each of these experiments advances its simulation one step at a time, from step 0 (or from the
-step of its checkpoint) to ``total``, logs every ``log_period`` s of simulated time and
-checkpoints every ``checkpoint_period`` s and at the end. The loop holds what is the same in all
-three: the step counter, the two cadences, the wall-clock time per step (the tensorboard scalar
-``time/step_ms``), the progress bar, and resuming from / writing the checkpoint. The experiment
-passes in what is its own, as plain callables: what one step does, what a log point records and
-returns as scalars, and what its checkpoint holds (and how to put it back).
+step of its checkpoint) to ``total``, logs every ``log_period`` s of simulated time and at its
+last step (all three pass ``log_at_end=True``), and checkpoints every ``checkpoint_period`` s and
+at the end. The loop holds what is the same in all three: the step counter, the two cadences,
+the wall-clock time per step (the tensorboard scalar ``time/step_ms``), the progress bar, and
+resuming from / writing the checkpoint. The experiment passes in what is its own, as plain
+callables: what one step does, what a log point records and returns as scalars, and what its
+checkpoint holds (and how to put it back).
 
 It lives in its own module, next to :mod:`.runs` (run directories, tensorboard, checkpoint
 files), which it uses: ``runs`` knows nothing of steps.
@@ -34,15 +35,19 @@ class StepLoop:
             ``step(k)``, when ``k % every_log == 0`` (``perceive``: the belief the agent inferred
             at step ``k``, before the world moves). Default: log after ``step``, at the step
             ``k + 1`` the world reached, when ``every_log`` divides it.
-        log_at_end: with the log after the step, also log step ``total`` when ``every_log`` does
-            not divide it (``reach``).
+        log_at_end: also log the run's last step when the cadence skips it (``reach``,
+            ``adapt``, ``perceive``): with the log after the step, step ``total`` (the world's
+            final state) when ``every_log`` does not divide it; with ``log_before_step``, step
+            ``total - 1`` (the last belief inferred: nothing is inferred at ``total``) when
+            ``every_log`` does not divide that.
 
     :meth:`start` resumes from the checkpoint (or not) and opens the tensorboard writer;
     :meth:`run` then does, in iteration ``k`` (``log`` etc. are the experiment's callables)::
 
         t0 = perf_counter()
         before(k)                            # when given
-        log point k                          # if log_before_step and k % every_log == 0
+        log point k                          # if log_before_step and
+                                             #    (k % every_log == 0 or log_at_end and k == total - 1)
         step(k)
         k += 1
         step time += perf_counter() - t0
@@ -56,7 +61,8 @@ class StepLoop:
     scalars, a dict), then ``sc["time/step_ms"]`` is set to ``1e3 * step time / every_log`` (the
     step time summed since the previous log point; with ``log_before_step`` it includes the log
     points in between), the step time is reset to 0 and ``run.scalars(k, sc)`` writes them.
-    The step time starts at 0 in every process (also when resuming).
+    The step time starts at 0 in every process (also when resuming); the divisor stays
+    ``every_log`` at a ``log_at_end`` point too, which closes a shorter period.
     """
 
     def __init__(self, run: Run, total: int, dt: float, *, log_before_step: bool = False,
@@ -105,7 +111,7 @@ class StepLoop:
                 t0 = time.perf_counter()
                 if before is not None:
                     before(k)
-                if self.log_before_step and k % self.every_log == 0:
+                if self.log_before_step and (k % self.every_log == 0 or (self.log_at_end and k == total - 1)):
                     log_point(k)
                 step(k)
                 k += 1

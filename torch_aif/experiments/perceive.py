@@ -136,7 +136,8 @@ def run_perceive(cfg, run_dir=None) -> dict:
         return {"sim": sim.get_state(), "osc": osc.get_state(), "agent": agent_state(agent),
                 "rec": rec.state_dict(), "acc": acc, "obs": _obs_dict(obs)}
 
-    loop = StepLoop(run, total, dt, log_before_step=True)
+    # log_at_end: the last inferred belief (step total - 1) is a log point too
+    loop = StepLoop(run, total, dt, log_before_step=True, log_at_end=True)
     loop.start(restore)
     k = loop.run(f"perceive {cfg.g_v.kind}/{cfg.h.kind}", before=infer, step=step, log=log, state=state)
 
