@@ -398,7 +398,7 @@ class OnlineH:
 
     def __init__(self, h, dt: float, sample_period: float, update_period: float, q_lower, q_upper,
                  new_fraction=None, steps_per_update=None, change=None, qdd_target: str = "finite_difference",
-                 qdd_window: float = 0.05):
+                 qdd_window: float = 0.05, lr=None):
         from torch_aif.learners.smoothing import WindowedAcceleration
         if qdd_target not in ONLINE_QDD_TARGETS:
             raise ValueError(f"OnlineH: qdd_target must be one of {ONLINE_QDD_TARGETS}, got {qdd_target!r}")
@@ -406,7 +406,8 @@ class OnlineH:
         self.qdd_target = qdd_target
         self.smoother = (WindowedAcceleration(dt, qdd_window, q_lower, q_upper)
                          if qdd_target == "smoothed" else None)
-        set_learner_knobs(h, new_fraction=new_fraction, steps_per_update=steps_per_update)
+        set_learner_knobs(h, new_fraction=new_fraction, steps_per_update=steps_per_update, lr=lr,
+                          lr_min=None if lr is None or not hasattr(h, "lr_min") else min(h.lr_min, lr))
         self.every_sample = max(1, round(sample_period / dt))
         self.every_update = max(self.every_sample, round(update_period / dt))
         self.q_lower, self.q_upper = q_lower, q_upper
@@ -483,7 +484,7 @@ def make_online_h(h, online, dt: float, arm, noise_qd: float) -> OnlineH:
     set; ``online.qdd_target=auto`` resolved from the velocity noise ``noise_qd``."""
     out = OnlineH(h, dt, online.sample_period, online.update_period, arm.q_lower, arm.q_upper,
                   online.new_fraction, online.steps_per_update, make_change_detector(online),
-                  resolve_qdd_target(online.qdd_target, noise_qd), online.qdd_window)
+                  resolve_qdd_target(online.qdd_target, noise_qd), online.qdd_window, online.lr)
     enable_readout(h, online)
     return out
 

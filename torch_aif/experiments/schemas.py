@@ -614,9 +614,11 @@ class OnlineLearning:
     qdd_target: str = "auto"
     qdd_window: float = 0.05
     # while acting, optionally override the learner's own mix of new vs replayed samples and
-    # its optimiser steps per update (mlp: MLPPredictor.new_fraction / steps_per_update)
+    # its optimiser steps per update and its learning rate (mlp: MLPPredictor.new_fraction /
+    # steps_per_update / lr, the last also lowering lr_min to it)
     new_fraction: Optional[float] = None
     steps_per_update: Optional[int] = None
+    lr: Optional[float] = None
     # mlp only: > 0 switches h to readout adaptation (MLPPredictor.enable_readout_adaptation):
     # hidden layers frozen, the last layer refit by ridge regression on the newest
     # readout_window seconds of samples, towards the readout it had before (weight readout_ridge)
@@ -645,6 +647,8 @@ class OnlineLearning:
             raise ConfigError(f"{prefix}new_fraction: must be in [0, 1], got {self.new_fraction}")
         if self.steps_per_update is not None:
             ge(prefix, "steps_per_update", self.steps_per_update, 1)
+        if self.lr is not None:
+            gt0(prefix, "lr", self.lr)
 
 
 def check_readout(prefix: str, online: OnlineLearning, h_kind: str) -> None:

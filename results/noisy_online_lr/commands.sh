@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Regenerates results/noisy_online_lr/*.json (issue 14: the MLP's online learning rate while
+# reaching with noisy sensors). Default arm, sim=noisy agent=noisy (0.01 rad, 0.05 rad/s, 1 px),
+# models learned under that noise as in results/noisy_online/ (32 arms x 5 s, smoothed targets),
+# then reach to the home goal + 10 random joint goals for 5 s, goal seeds 0, 1, 2.
+# online.lr=null is the rate before (the learner's own decayed rate); the default is now 1e-3.
+# Runs go to runs/ (ignored); the metrics are copied here. JOBS=2 runs two at a time.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+JOBS=${JOBS:-2}
+N="sim=noisy progress=false"
+python train/learn.py predictor=mlp $N learn.duration=5 learn.eval_period=1.0 learn.heldout_duration=3.0 \
+  learn.qdd_target=smoothed name=nol_noisy_mlp
+python train/learn.py predictor=mlp progress=false name=nol_clean_mlp
+R="predictor=mlp goal.n_random=10 figures=false"
+jobs=()
+for s in 0 1 2; do
+  P="$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s"
+  jobs+=("$P online.lr=null name=nol_noisy_before_s$s")
+  jobs+=("$P name=nol_noisy_now_s$s")
+  jobs+=("$P agent.p_v=3e-4 agent.p_vd=2e-5 name=nol_noisy_now_pv_s$s")
+done
+jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp online.lr=null name=nol_clean_before_s0")
+jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp name=nol_clean_now_s0")
+printf '%s\n' "${jobs[@]}" | xargs -P "$JOBS" -I{} sh -c 'python train/reach.py {} > /dev/null'
+for r in learn/nol_noisy_mlp learn/nol_clean_mlp; do
+  cp "runs/$r/metrics.json" "results/noisy_online_lr/${r//\//_}.json"
+done
+for j in "${jobs[@]}"; do
+  n=${j##*name=}
+  cp "runs/reach/$n/metrics.json" "results/noisy_online_lr/reach_$n.json"
+done
