@@ -25,6 +25,7 @@ BAD = [
     ("reach", ["agent.p_q=-1.0"], "agent.p_q", ">= 0"),                      # negative precision
     ("reach", ["agent.k2=0"], "agent.k2", "> 0"),                            # zero belief rate
     ("reach", ["agent.goal_form=foo"], "agent.goal_form", "one of"),
+    ("reach", ["online.lr=0"], "online.lr", "> 0"),                          # online learning rate
     ("learn", ["h.kind=transformer"], "h.kind", "one of"),                   # unknown predictor kind
     ("learn", ["h=transformer"], "h", "unknown choice"),                     # unknown predictor group
     ("learn", ["predictor=nn"], "predictor", "unknown choice"),

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from torch_aif.inference import ActiveInferenceAgent, AgentConfig
-from torch_aif.inference.fast import FastAgent, compile_agent
+from torch_aif.inference.fast import SCALAR_LOOP_OPTIONS, FastAgent, compile_agent
 
 N_STEPS = 25
 
@@ -354,7 +354,10 @@ def test_analytic_models_trace_and_match_eager():
     g_v, h = analytic_g_v(arm, default_camera(arm)), analytic_h(arm)
     cfg = AgentConfig(torque_limit=[5.0, 5.0])
     eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
-    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    # without Inductor's SIMD vectorisation (SCALAR_LOOP_OPTIONS: the same operations as scalar
+    # loops; this graph compiles in about half the time, docs/perf_notes.md); the vectorised
+    # code generation is compared with eager by the MLP tests above
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, options=SCALAR_LOOP_OPTIONS)
     for ag in (eager, fast):
         ag.reset(torch.full((2, 2), 0.2, dtype=torch.float64))
         ag.set_goal(q_star=torch.tensor([0.1, -0.1], dtype=torch.float64))
@@ -486,7 +489,7 @@ def test_redundant_image_goal_with_rest_posture_matches_eager():
     g_v, h = _mlp(3, 2, 3, torch.float64), _mlp(9, 3, 4, torch.float64)
     cfg = AgentConfig(torque_limit=[2.0, 2.0, 2.0])
     eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
-    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, options=SCALAR_LOOP_OPTIONS)   # compile time, as above
     g = torch.Generator().manual_seed(5)
     obs = [{"q": 0.3 * torch.randn(2, 3, generator=g, dtype=torch.float64),
             "qd": 0.3 * torch.randn(2, 3, generator=g, dtype=torch.float64),

@@ -499,6 +499,40 @@ def block_noisy_online(res: Results) -> str:
                      "joint goals within 0.01 rad", "final errors (rad)"], rows)
 
 
+#: rows of the online-rate table: (label, learn file, reach run stem without ``_s<seed>``), in
+#: ``results/noisy_online_lr/`` (``results/noisy_online_lr/commands.sh`` makes each file)
+NOISY_LR_ROWS = [
+    ("noisy sensors, `online.lr=null` (the learner's own rate, before)", "learn_nol_noisy_mlp", "nol_noisy_before"),
+    ("noisy sensors, `online.lr=1e-3` (now, default)", "learn_nol_noisy_mlp", "nol_noisy_now"),
+    ("noisy sensors, `online.lr=1e-3`, `agent.p_v=3e-4 agent.p_vd=2e-5`", "learn_nol_noisy_mlp",
+     "nol_noisy_now_pv"),
+    ("noise-free, `online.lr=null` (before)", "learn_nol_clean_mlp", "nol_clean_before"),
+    ("noise-free, `online.lr=1e-3` (now, default)", "learn_nol_clean_mlp", "nol_clean_now"),
+]
+
+
+def block_noisy_online_lr(res: Results) -> str:
+    """The MLP's rate while reaching (:data:`NOISY_LR_ROWS`): per row the held-out ``h`` nMSE of
+    the models it starts from, the joint goals within 0.01 rad per goal seed, and their sum."""
+    d = "noisy_online_lr"
+    seeds = sorted({int(m.group(1)) for rel in res.glob(f"{d}/reach_nol_*_s*.json")
+                    for m in [re.search(r"_s(\d+)\.json$", rel)] if m})
+    rows = []
+    for label, learn, stem in NOISY_LR_ROWS:
+        cells, k, n = [], 0, 0
+        for s in seeds:
+            rel = f"{d}/reach_{stem}_s{s}.json"
+            if not (res.root / rel).is_file():
+                cells.append("-")
+                continue
+            r = res.json(rel)
+            k, n = k + r["n_success"], n + r["n_goals"]
+            cells.append(goals(r, list_misses=0))
+        rows.append([label, sig(res.json(f"{d}/{learn}.json")["nmse_h"])] + cells + [f"{k}/{n}"])
+    return markdown(["default arm, mlp, `h` online while reaching", "held-out nMSE `h`"]
+                    + [f"goals, seed {s}" for s in seeds] + ["sum"], rows)
+
+
 #: rows of the glitch table: (run, file under results/robust/)
 ROBUST_ROWS = [
     ("default arm, noisy sensors, no glitches", "default/robust_default_noisy"),
@@ -710,6 +744,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_noisy": block_any_robot_noisy,
     "any_robot_limits": block_any_robot_limits,
     "noisy_online": block_noisy_online,
+    "noisy_online_lr": block_noisy_online_lr,
     "noisy": block_noisy,
     "robust": block_robust,
     "adapt_robust": block_adapt_robust,
