@@ -5,7 +5,7 @@ logs, with and without ``log_at_end``, with the log after or before the step, an
 interrupted between checkpoints and resumed logs the same points as an uninterrupted one (the
 fake writer purges on resume as :meth:`~torch_aif.experiments.runs.Run.open_writer` documents).
 Then ``adapt`` and ``perceive`` on a few steps that ``log_period`` does not divide: their final
-step is a log point, as ``reach``'s is (``test_loop_resume.py``, slow, resumes all three).
+step is a log point, as ``reach``'s is (``test_loop_resume.py``, slow, resumes all three and ``learn``).
 """
 from types import SimpleNamespace
 

@@ -1,20 +1,24 @@
-"""Resume between two checkpoints: reach, adapt and perceive (the experiments of
+"""Resume between two checkpoints: reach, adapt, perceive and learn (the experiments of
 ``torch_aif.experiments.loop.StepLoop``) are interrupted after a log point that follows a
 checkpoint, then resumed; the resumed run's tensorboard scalars equal an uninterrupted run's
 (every tag, step and value; wall-clock timings compared by step only), as issue 14 asks, the
-final log point (``log_at_end``) included: in each case the cadence alone skips the last step
-logged (step 25).
+final log point (``log_at_end``) included: for reach, adapt and perceive the cadence alone skips
+the last step logged (step 25). learn has no ``log_at_end`` (its last log point is step 24, by
+the cadence); its held-out evaluation comes every 6 steps and at the end (step 25), its learner
+updates every 10 steps, and the crash (at the log point of step 12) comes after the checkpoint
+of step 10, before the update of step 20, with the evaluation of step 12 logged or not.
 
 The interruption is a ``KeyboardInterrupt`` raised inside ``Run.scalars`` right after the writer
 was flushed, the worst case of a real crash: the killed run's events past its last checkpoint are
 on disk and must be purged, not duplicated. Analytic models, except adapt's ``h``, which it
-learns online (``h=inertial``, after a short learning stage).
+learns online (``h=inertial``, after a short learning stage), and learn's two small mlps (with
+their Adam states and replay buffers in the checkpoint).
 """
 import pytest
 
 from torch_aif.experiments import cli
 
-from .conftest import TINY
+from .conftest import MLP, TINY
 
 # 0.05 s at dt 0.002: 25 steps, a log point every 2 steps and at step 25 (reach, adapt: log_at_end), a
 # checkpoint every 5; perceive 0.052 s: 26 steps, its beliefs of steps 0, 2, ..., 24 and 25 (log_at_end)
@@ -24,7 +28,10 @@ CASES = {
     "perceive": ["duration=0.052", "settle=0.02", "batch=2"],
     "adapt": ["h=inertial", "duration=0.05", "attach_at=0.02", "goal_period=0.02", "online.sample_period=0.004",
               "online.update_period=0.02", "online.recent_window=0.008"],
+    "learn": ["g_v=mlp", "h=mlp", *MLP, "learn.duration=0.05", "learn.eval_period=0.012"],
 }
+#: the step of the last ``time/step_ms`` point
+LAST_LOG = {"reach": 25, "perceive": 25, "adapt": 25, "learn": 24}
 
 
 def _run(experiment, out, name, args):
@@ -70,7 +77,10 @@ def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp
 
     a, b = _tb_scalars(tmp_path / experiment / "ref"), _tb_scalars(crashed)
     assert sorted(a) == sorted(b)
-    assert a["time/step_ms"][-1][0] == 25      # the last log point, by log_at_end
+    assert a["time/step_ms"][-1][0] == LAST_LOG[experiment]   # reach, adapt, perceive: by log_at_end
+    if experiment == "learn":
+        assert [s for s, _ in a["heldout/nmse_h"]] == [6, 12, 18, 24, 25]
+        assert [s for s, _ in a["learn/h/update_ms"]] == [10, 20]
     for tag in a:
         assert [s for s, _ in b[tag]] == [s for s, _ in a[tag]], tag
         if not (tag.startswith("time/") or tag.endswith("_ms")):

@@ -13,8 +13,12 @@ The loop (all ``B = learn.batch`` arms in one batched simulator, each with its o
 3. every ``update_period`` the samples streamed since the last update go to ``update(x, y)``
    (each learner keeps its own bounded memory: the mlp's replay buffer, the gp's support set, the
    lwpr's receptive fields);
-4. every ``eval_period`` both models are scored on a held-out trajectory (another oscillator seed,
-   noise-free truth): ``nMSE = mean_j MSE_j / Var_j(y)``.
+4. every ``eval_period`` and at the last step both models are scored on a held-out trajectory
+   (another oscillator seed, noise-free truth): ``nMSE = mean_j MSE_j / Var_j(y)``.
+
+The step counter, the log and checkpoint cadences, ``time/step_ms`` (1-3, the updates included;
+not the evaluation), the progress bar and resuming are :class:`~.loop.StepLoop`'s, as in
+``reach``, ``adapt`` and ``perceive``; a log point records arm 0's exploration path (Fig. 3).
 
 Checkpoints (every ``checkpoint_period`` s simulated) hold the simulator and oscillator states
 (RNGs included), the predictors' ``state_dict`` (mlp: with Adam's state and its replay buffer),
@@ -31,7 +35,8 @@ import torch
 
 from . import figures
 from .build import body_extras, build_arm, build_oscillator, build_predictor, build_sim, camera_size, torch_dtype
-from .runs import Recorder, Run, load_checkpoint, progress
+from .loop import StepLoop
+from .runs import Recorder, Run, load_checkpoint
 
 _OBS_KEYS = ("q", "qd", "v", "vd", "visible", "t", "qdd_true", "q_true", "qd_true", "v_true", "vd_true", "tau")
 
@@ -210,8 +215,6 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
     every_sample = max(1, round(s.sample_period / dt))
     every_update = max(every_sample, round(s.update_period / dt))
     every_eval = max(1, round(s.eval_period / dt))
-    every_ckpt = max(1, round(cfg.checkpoint_period / dt))
-    every_log = max(1, round(cfg.log_period / dt))
 
     st = StreamState()
     smoother = None
@@ -222,9 +225,9 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
     path = Recorder()     # arm 0's exploration path (Fig. 3)
     evals = Recorder()    # held-out nMSE over time
     obs = sim.reset()
-    k = 0
-    ckpt = run.load()
-    if ckpt is not None:
+
+    def restore(ckpt):
+        nonlocal obs
         sim.set_state(ckpt["sim"])
         osc.set_state(ckpt["osc"])
         g_v.load_state_dict(ckpt["g_v"])
@@ -236,47 +239,43 @@ def run_learn(cfg, run_dir: str | Path | None = None, experiment: str = "learn")
         evals.load_state_dict(ckpt["evals"])
         torch.set_rng_state(ckpt["torch_rng"])
         obs = Observation(**ckpt["obs"])   # the oscillator's feedback reads the last observation
-        k = int(ckpt["step"])
-    run.open_writer(k)
 
-    def checkpoint():
-        run.save({"step": k, "sim": sim.get_state(), "osc": osc.get_state(), "g_v": g_v.state_dict(),
-                  "h": h.state_dict(), "stream": st.state_dict(),
-                  "smoother": None if smoother is None else smoother.state_dict(), "path": path.state_dict(),
-                  "evals": evals.state_dict(), "torch_rng": torch.get_rng_state(), "obs": obs_dict(obs),
-                  "kinds": dict(kinds), "n_dof": n, "dtype": cfg.dtype})
+    def step(k):                 # the oscillators drive the arms to step k + 1; stream; update (timed)
+        nonlocal obs
+        tau = osc.step(obs.q, obs.qd)
+        obs = sim.step(tau)
+        k += 1
+        if smoother is not None:
+            smoother.push(obs.q, obs.qd, obs.tau)
+        # the sample for step k-1 needs qd at k: stream it now
+        if (k - 1) % every_sample == 0 and k >= 2:
+            stream_sample(st, obs, dt, qdd_target, arm.q_lower, arm.q_upper, smoother=smoother)
+        st.prev2, st.prev = st.prev, StreamState.snap(obs)
+        if k % every_update == 0:
+            run.scalars(k, flush_updates(st, g_v, h, kinds))
 
-    stats = {}
-    t_step = 0.0
-    with progress(total, cfg.progress, f"learn {cfg.g_v.kind}/{cfg.h.kind}", initial=k) as bar:
-        while k < total:
-            t0 = time.perf_counter()
-            tau = osc.step(obs.q, obs.qd)
-            obs = sim.step(tau)
-            k += 1
-            if smoother is not None:
-                smoother.push(obs.q, obs.qd, obs.tau)
-            # the sample for step k-1 needs qd at k: stream it now
-            if (k - 1) % every_sample == 0 and k >= 2:
-                stream_sample(st, obs, dt, qdd_target, arm.q_lower, arm.q_upper, smoother=smoother)
-            st.prev2, st.prev = st.prev, StreamState.snap(obs)
-            if k % every_update == 0:
-                stats = flush_updates(st, g_v, h, kinds)
-                run.scalars(k, stats)
-            t_step += time.perf_counter() - t0
-            if k % every_log == 0:
-                path.append(t=obs.t, p=arm.forward_kinematics(obs.q_true[0]), v=obs.v_true[0],
-                            visible=obs.visible[0], q=obs.q_true[0])
-                run.scalars(k, {"time/step_ms": 1e3 * t_step / every_log})
-                t_step = 0.0
-            if k % every_eval == 0 or k == total:
-                e = evaluate(g_v, h, held)
-                evals.append(t=obs.t, nmse_h=e["nmse_h"], nmse_g_v=e["nmse_g_v"])
-                run.scalars(k, {"heldout/nmse_h": e["nmse_h"], "heldout/nmse_g_v": e["nmse_g_v"]})
-                bar.set_postfix(nmse_h=f"{e['nmse_h']:.2e}", nmse_g_v=f"{e['nmse_g_v']:.2e}")
-            if k % every_ckpt == 0 or k == total:
-                checkpoint()
-            bar.update(1)
+    def after(k):                # at step k: the held-out evaluation, every eval_period and at the end
+        if k % every_eval == 0 or k == total:
+            e = evaluate(g_v, h, held)
+            evals.append(t=obs.t, nmse_h=e["nmse_h"], nmse_g_v=e["nmse_g_v"])
+            run.scalars(k, {"heldout/nmse_h": e["nmse_h"], "heldout/nmse_g_v": e["nmse_g_v"]})
+            loop.bar.set_postfix(nmse_h=f"{e['nmse_h']:.2e}", nmse_g_v=f"{e['nmse_g_v']:.2e}")
+
+    def log(k):                  # arm 0's path; the only scalar of a log point is the loop's time/step_ms
+        path.append(t=obs.t, p=arm.forward_kinematics(obs.q_true[0]), v=obs.v_true[0],
+                    visible=obs.visible[0], q=obs.q_true[0])
+        return {}
+
+    def state():
+        return {"sim": sim.get_state(), "osc": osc.get_state(), "g_v": g_v.state_dict(),
+                "h": h.state_dict(), "stream": st.state_dict(),
+                "smoother": None if smoother is None else smoother.state_dict(), "path": path.state_dict(),
+                "evals": evals.state_dict(), "torch_rng": torch.get_rng_state(), "obs": obs_dict(obs),
+                "kinds": dict(kinds), "n_dof": n, "dtype": cfg.dtype}
+
+    loop = StepLoop(run, total, dt)   # no log_at_end: the last log point is the cadence's
+    loop.start(restore)
+    k = loop.run(f"learn {cfg.g_v.kind}/{cfg.h.kind}", step=step, log=log, state=state, after=after)
 
     final = evaluate(g_v, h, held)
     ev = evals.stack()

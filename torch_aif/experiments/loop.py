@@ -1,13 +1,14 @@
-"""The step loop that ``reach``, ``adapt`` and ``perceive`` share (:class:`StepLoop`).
+"""The step loop that ``reach``, ``adapt``, ``perceive`` and ``learn`` share (:class:`StepLoop`).
 
 Each of these experiments advances its simulation one step at a time, from step 0 (or from the
-step of its checkpoint) to ``total``, logs every ``log_period`` s of simulated time and at its
-last step (all three pass ``log_at_end=True``), and checkpoints every ``checkpoint_period`` s and
-at the end. The loop holds what is the same in all three: the step counter, the two cadences,
-the wall-clock time per step (the tensorboard scalar ``time/step_ms``), the progress bar, and
-resuming from / writing the checkpoint. The experiment passes in what is its own, as plain
-callables: what one step does, what a log point records and returns as scalars, and what its
-checkpoint holds (and how to put it back).
+step of its checkpoint) to ``total``, logs every ``log_period`` s of simulated time (``reach``,
+``adapt`` and ``perceive`` also at their last step: they pass ``log_at_end=True``), and
+checkpoints every ``checkpoint_period`` s and at the end. The loop holds what is the same in all
+four: the step counter, the two cadences, the wall-clock time per step (the tensorboard scalar
+``time/step_ms``), the progress bar, and resuming from / writing the checkpoint. The experiment
+passes in what is its own, as plain callables: what one step does, what it does after a step
+(untimed; ``learn``: its held-out evaluation every ``eval_period`` and at the end), what a log
+point records and returns as scalars, and what its checkpoint holds (and how to put it back).
 
 It lives in its own module, next to :mod:`.runs` (run directories, tensorboard, checkpoint
 files), which it uses: ``runs`` knows nothing of steps.
@@ -36,10 +37,10 @@ class StepLoop:
             at step ``k``, before the world moves). Default: log after ``step``, at the step
             ``k + 1`` the world reached, when ``every_log`` divides it.
         log_at_end: also log the run's last step when the cadence skips it (``reach``,
-            ``adapt``, ``perceive``): with the log after the step, step ``total`` (the world's
-            final state) when ``every_log`` does not divide it; with ``log_before_step``, step
-            ``total - 1`` (the last belief inferred: nothing is inferred at ``total``) when
-            ``every_log`` does not divide that.
+            ``adapt``, ``perceive``; not ``learn``): with the log after the step, step ``total``
+            (the world's final state) when ``every_log`` does not divide it; with
+            ``log_before_step``, step ``total - 1`` (the last belief inferred: nothing is
+            inferred at ``total``) when ``every_log`` does not divide that.
 
     :meth:`start` resumes from the checkpoint (or not) and opens the tensorboard writer;
     :meth:`run` then does, in iteration ``k`` (``log`` etc. are the experiment's callables)::
@@ -63,6 +64,9 @@ class StepLoop:
     points in between), the step time is reset to 0 and ``run.scalars(k, sc)`` writes them.
     The step time starts at 0 in every process (also when resuming); the divisor stays
     ``every_log`` at a ``log_at_end`` point too, which closes a shorter period.
+
+    While :meth:`run` runs, :attr:`bar` is its progress bar (else ``None``), for a callable that
+    shows a value on it (``learn``: ``loop.bar.set_postfix(...)`` with its held-out nMSE).
     """
 
     def __init__(self, run: Run, total: int, dt: float, *, log_before_step: bool = False,
@@ -72,6 +76,7 @@ class StepLoop:
         self.every_ckpt = max(1, round(run.cfg.checkpoint_period / dt))
         self.log_before_step, self.log_at_end = log_before_step, log_at_end
         self.k = 0   # the step the world is at
+        self.bar = None
 
     def start(self, restore: Callable[[dict], None]) -> dict | None:
         """Resume, then open the tensorboard writer at step :attr:`k`.
@@ -107,6 +112,7 @@ class StepLoop:
             run.scalars(k, sc)
 
         with progress(total, run.cfg.progress, desc, initial=k) as bar:
+            self.bar = bar
             while k < total:
                 t0 = time.perf_counter()
                 if before is not None:
@@ -123,5 +129,5 @@ class StepLoop:
                 if k % self.every_ckpt == 0 or k == total:
                     run.save({"step": k, **state()})
                 bar.update(1)
-        self.k = k
+        self.k, self.bar = k, None
         return k
