@@ -412,6 +412,12 @@ def test_camera_frames_annotate_and_write_a_gif(tmp_path):
     path = frames.write_gif(tmp_path / "camera.gif")
     with Image.open(path) as gif:
         assert gif.n_frames == 3 and gif.size == (320, 240)
+    # through a checkpoint (torch.save, weights_only load) and back: the same frames, bit for bit
+    torch.save(frames.state_dict(), tmp_path / "frames.pt")
+    back = CameraFrames(w, period=0.01)
+    back.load_state_dict(torch.load(tmp_path / "frames.pt", weights_only=True))
+    assert len(back.frames) == 3 and all(np.array_equal(a, b) for a, b in zip(frames.frames, back.frames))
+    assert (tmp_path / "frames.pt").stat().st_size < 3 * img.nbytes / 10   # compressed
 
 
 @needs_gl
@@ -429,3 +435,60 @@ def test_reach_on_mujoco_writes_camera_gif(tmp_path):
     d = Path(tmp_path) / "reach" / "mj"
     m = json.loads((d / "metrics.json").read_text())
     assert m["n_goals"] == 2 and (d / "camera.gif").is_file()
+
+
+def _gif_frames(path):
+    from PIL import Image, ImageSequence
+    with Image.open(path) as gif:
+        return [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(gif)]
+
+
+@needs_gl
+@pytest.mark.slow
+def test_reach_on_mujoco_resumed_writes_the_same_camera_gif(tmp_path, monkeypatch):
+    """A reach sim=mujoco killed after its first checkpoint and resumed writes the camera.gif of an
+    uninterrupted run (frame count and pixels): the frames recorded before the checkpoint come
+    back from it, those the killed run recorded after it are not kept twice.
+
+    0.15 s at dt 1 ms: frames at steps 50, 100, 150 (every 0.05 s), checkpoints at 60, 120 and
+    150; the crash comes at the log point of step 100, after its frame was recorded."""
+    from torch_aif.experiments import cli, runs
+    from torch_aif.experiments.reach import run_reach
+    argv = [f"out_dir={tmp_path}", "sim=mujoco", "predictor=analytic", "duration=0.15", "checkpoint_period=0.06",
+            "progress=false", "figures=false", "tensorboard=true", "threads=0"]
+    assert cli.main("reach", run_reach, [*argv, "name=ref"]) == 0
+
+    real_save, real_scalars, saved = runs.Run.save, runs.Run.scalars, []
+
+    def save(self, state):
+        real_save(self, state)
+        saved.append(state["step"])
+
+    def scalars(self, step, values):
+        real_scalars(self, step, values)
+        if saved == [60] and step == 100:
+            self.writer.flush()
+            raise KeyboardInterrupt("simulated crash")
+    monkeypatch.setattr(runs.Run, "save", save)
+    monkeypatch.setattr(runs.Run, "scalars", scalars)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main("reach", run_reach, [*argv, "name=crash"])
+    monkeypatch.undo()
+    d = tmp_path / "reach"
+    assert saved == [60] and not (d / "crash" / "metrics.json").exists()
+    assert cli.main("reach", run_reach, [*argv, "name=crash"]) == 0
+
+    ref, res = _gif_frames(d / "ref" / "camera.gif"), _gif_frames(d / "crash" / "camera.gif")
+    assert len(ref) == 3 and len(res) == len(ref)
+    assert not np.array_equal(ref[0], ref[2])   # the arm moved: the frames are not all alike
+    for a, b in zip(ref, res):
+        assert np.array_equal(a, b)        # rendering is deterministic given the state: bit-exact
+    assert (d / "crash" / "camera.gif").read_bytes() == (d / "ref" / "camera.gif").read_bytes()
+    # tensorboard's camera/frame images: the same steps (the killed run's step 100 purged)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    def image_steps(run_dir):
+        ea = EventAccumulator(str(run_dir / "tb"), size_guidance={"images": 0})
+        ea.Reload()
+        return [e.step for e in ea.Images("camera/frame")]
+    assert image_steps(d / "crash") == image_steps(d / "ref") == [50, 100, 150]

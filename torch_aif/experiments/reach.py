@@ -208,6 +208,8 @@ def run_reach(cfg, run_dir=None) -> dict:
         load_agent_state(agent, ckpt["agent"])
         rec.load_state_dict(ckpt["rec"])
         t_in, hit_limit, obs = ckpt["t_in"], ckpt["hit_limit"], _Obs(**ckpt["obs"])
+        if frames is not None and "frames" in ckpt:   # (older checkpoints hold no frames)
+            frames.load_state_dict(ckpt["frames"])
         if online is not None:
             h.load_state_dict(ckpt["h"])
             online.load_state_dict(ckpt["online"])
@@ -241,17 +243,21 @@ def run_reach(cfg, run_dir=None) -> dict:
     def state():
         out = {"sim": sim.get_state(), "agent": agent_state(agent), "rec": rec.state_dict(),
                "t_in": t_in, "hit_limit": hit_limit, "obs": _obs_dict(obs)}
+        if frames is not None:
+            out["frames"] = frames.state_dict()
         if online is not None:
             out.update(h=h.state_dict(), online=online.state_dict(), torch_rng=torch.get_rng_state())
         return out
 
-    loop = StepLoop(run, total, dt, log_at_end=True)
-    loop.start(restore)
-    # the MuJoCo world's camera: arm 0's frames (detection, g_v(mu)) to tensorboard and camera.gif
+    # the MuJoCo world's camera: arm 0's frames (detection, g_v(mu)) to tensorboard and camera.gif;
+    # the frames so far are in the checkpoint (made before loop.start, whose restore puts them back),
+    # so a resumed run's camera.gif is an uninterrupted run's
     frames = None
     if getattr(sim, "renderer", None) is not None:
         from torch_aif.sim.mujoco_world import CameraFrames
         frames = CameraFrames(sim, period=0.05)
+    loop = StepLoop(run, total, dt, log_at_end=True)
+    loop.start(restore)
     k = loop.run(f"reach {kind} {cfg.g_v.kind}/{cfg.h.kind}", step=step, log=log, state=state, after=after)
 
     if frames is not None:

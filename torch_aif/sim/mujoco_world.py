@@ -88,6 +88,7 @@ import math
 import os
 import sys
 import xml.etree.ElementTree as ET
+import zlib
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -651,7 +652,9 @@ class CameraFrames:
     ``index``'s last rendered frame and draws the detection ``v`` (green ``+``; red when
     ``visible`` is False) and the agent's prediction ``g_v(mu)`` (cyan ``+``), both given in
     camera pixels. At most ``max_frames`` are kept (the first ones). :meth:`write_gif` writes them
-    with Pillow (already installed with matplotlib).
+    with Pillow (already installed with matplotlib). :meth:`state_dict` / :meth:`load_state_dict`
+    carry the kept frames through a run's checkpoint, so that a resumed run's GIF is an
+    uninterrupted run's.
     """
 
     GREEN, RED, CYAN = (0, 220, 0), (230, 30, 30), (0, 220, 230)
@@ -683,6 +686,25 @@ class CameraFrames:
         if writer is not None:
             writer.add_image("camera/frame", img, step, dataformats="HWC")
         return img
+
+    def state_dict(self) -> dict:
+        """The kept frames, for a checkpoint (``torch.load(weights_only=True)`` loads it):
+        ``{"shape": (3,) int64 tensor (h, w, 3), "frames": [1-D uint8 tensor, ...]}``, each frame
+        zlib-compressed (lossless; the rendered scene is mostly flat colour: a 320 x 240 frame of
+        230 KB takes a few KB)."""
+        shape = self.frames[0].shape if self.frames else (self.world.renderer.height, self.world.renderer.width, 3)
+        packed = [torch.from_numpy(np.frombuffer(zlib.compress(np.ascontiguousarray(f).tobytes(), 6),
+                                                 dtype=np.uint8).copy()) for f in self.frames]
+        return {"shape": torch.tensor(list(shape), dtype=torch.int64), "frames": packed}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Replace the kept frames with those of :meth:`state_dict` (the same frame size)."""
+        shape = tuple(int(x) for x in state["shape"])
+        size = (self.world.renderer.height, self.world.renderer.width, 3)
+        if state["frames"] and shape != size:
+            raise ValueError(f"CameraFrames.load_state_dict: frames of {shape}, this world renders {size}")
+        self.frames = [np.frombuffer(zlib.decompress(t.numpy().tobytes()), dtype=np.uint8).reshape(shape).copy()
+                       for t in state["frames"]]
 
     def write_gif(self, path, fps: float | None = None) -> Optional[str]:
         """Write the kept frames as an animated GIF (real time by default); ``None`` if none."""
