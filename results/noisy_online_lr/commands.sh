@@ -19,6 +19,11 @@ for s in 0 1 2; do
   jobs+=("$P online.lr=null name=nol_noisy_before_s$s")
   jobs+=("$P name=nol_noisy_now_s$s")
   jobs+=("$P agent.p_v=3e-4 agent.p_vd=2e-5 name=nol_noisy_now_pv_s$s")
+  # the neighbours of the default: other rates, fewer new samples per mini-batch, no integral action
+  jobs+=("$P online.lr=5e-4 name=nol_noisy_lr5e-4_s$s")
+  jobs+=("$P online.lr=3e-4 name=nol_noisy_lr3e-4_s$s")
+  jobs+=("$P online.new_fraction=0.25 name=nol_noisy_nf25_s$s")
+  jobs+=("$P online.lr=5e-4 agent.goal_ki=0 name=nol_noisy_lr5e-4_ki0_s$s")
 done
 jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp online.lr=null name=nol_clean_before_s0")
 jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp name=nol_clean_now_s0")

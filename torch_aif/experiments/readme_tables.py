@@ -506,6 +506,11 @@ NOISY_LR_ROWS = [
     ("noisy sensors, `online.lr=1e-3` (now, default)", "learn_nol_noisy_mlp", "nol_noisy_now"),
     ("noisy sensors, `online.lr=1e-3`, `agent.p_v=3e-4 agent.p_vd=2e-5`", "learn_nol_noisy_mlp",
      "nol_noisy_now_pv"),
+    ("noisy sensors, `online.lr=5e-4`", "learn_nol_noisy_mlp", "nol_noisy_lr5e-4"),
+    ("noisy sensors, `online.lr=3e-4`", "learn_nol_noisy_mlp", "nol_noisy_lr3e-4"),
+    ("noisy sensors, `online.lr=1e-3 online.new_fraction=0.25`", "learn_nol_noisy_mlp", "nol_noisy_nf25"),
+    ("noisy sensors, `online.lr=5e-4 agent.goal_ki=0` (no integral action)", "learn_nol_noisy_mlp",
+     "nol_noisy_lr5e-4_ki0"),
     ("noise-free, `online.lr=null` (before)", "learn_nol_clean_mlp", "nol_clean_before"),
     ("noise-free, `online.lr=1e-3` (now, default)", "learn_nol_clean_mlp", "nol_clean_now"),
 ]
