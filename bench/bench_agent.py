@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from torch_aif.inference import ActiveInferenceAgent, AgentConfig
-from torch_aif.inference.fast import DEFAULT_INDUCTOR_OPTIONS, FastAgent
+from torch_aif.inference.fast import DEFAULT_INDUCTOR_OPTIONS, SCALAR_LOOP_OPTIONS, FastAgent
 from torch_aif.learners import AutogradBeliefGradient, AutogradJacobian, InertialPredictor
 from torch_aif.learners.analytic import AnalyticDynamics
 
@@ -71,6 +71,7 @@ def make_agent(variant: str, g_v, h, cfg: AgentConfig):
     settings = {
         "compiled": {},                                            # inductor backend
         "inductor_blas": {"small_gemm_rows": 0},                   # keep every GEMM a BLAS call
+        "inductor_scalar": {"options": SCALAR_LOOP_OPTIONS},        # no SIMD vectorisation (fast.py)
         "inductor_cpp": {"options": {"cpp_wrapper": True}},
         "inductor_heap": {"options": {"aot_inductor.allow_stack_allocation": False}},
         "dynamo": dyn,                                             # torch.compile, cpp_wrapper on
