@@ -622,19 +622,23 @@ ADAPT_NOISY_ROWS = [
 ]
 
 
-def _adapt_table(res: Results, rows: list[tuple[str, str]]) -> str:
-    """``adapt`` runs: recovery of the prequential ``h`` error, goals before / after the payload."""
+def _adapt_table(res: Results, rows: list[tuple[str, str]], learned: bool = False) -> str:
+    """``adapt`` runs: recovery of the prequential ``h`` error, goals before / after the payload
+    (``learned``: also the held-out ``h`` nMSE of the models the run learned before acting)."""
     body = []
     for label, f in rows:
         a = res.json(f"{f}.json")
+        if learned:
+            label = [label, sig(a["learn_nmse_h"]) if a.get("learn_nmse_h") is not None else "-"]
         t0, times = a["attach_at_s"], a["goal_times"]
         nb, na = sum(t <= t0 for t in times), sum(t > t0 for t in times)
         kb, ka = round(a["reach_success_before"] * nb), round(a["reach_success_after"] * na)
         changes = ", ".join(f"{sig(t, 3)} s" for t in a["changes_detected_at_s"]) or "-"
         rec = f"{a['recovery_time_s']:.2f} s" if a.get("recovered") else "never"
-        body.append([label, sig(a["h_err_pre"]), rec, f"{kb}/{nb}, {ka}/{na}", changes,
-                     f"{sig(a['h_err_peak_after'])} / {sig(a['h_err_final'])}"])
-    return markdown(["run", "pre-payload recent `h` nMSE", "back within 1.5x after",
+        body.append([*(label if learned else [label]), sig(a["h_err_pre"]), rec, f"{kb}/{nb}, {ka}/{na}",
+                     changes, f"{sig(a['h_err_peak_after'])} / {sig(a['h_err_final'])}"])
+    return markdown(["run", *(["held-out `h` nMSE before acting"] if learned else []),
+                     "pre-payload recent `h` nMSE", "back within 1.5x after",
                      "goals within 0.01 rad before / after", "changes declared at",
                      "`h` nMSE peak after / final"], body)
 
@@ -642,6 +646,19 @@ def _adapt_table(res: Results, rows: list[tuple[str, str]]) -> str:
 def block_adapt_robust(res: Results) -> str:
     """Adaptation with and without the outlier gate: :data:`ADAPT_ROBUST_ROWS`."""
     return _adapt_table(res, ADAPT_ROBUST_ROWS)
+
+
+#: adaptation on a second arm, the 3-DOF skew arm (``results/any_robot/adapt_commands.sh``)
+ADAPT_ARM3DOF_ROWS = [
+    ("mlp, models learned in the run (default config)", "any_robot/arm3dof/adapt_mlp"),
+    ("gp, models learned in the run (default config)", "any_robot/arm3dof/adapt_gp"),
+    ("`g_v=projective h=inertial` (before the trust region)", "any_robot/arm3dof/adapt_structured"),
+]
+
+
+def block_adapt_arm3dof(res: Results) -> str:
+    """Adaptation on the 3-DOF skew arm: :data:`ADAPT_ARM3DOF_ROWS`."""
+    return _adapt_table(res, ADAPT_ARM3DOF_ROWS, learned=True)
 
 
 def block_adapt_noisy(res: Results) -> str:
@@ -754,6 +771,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "robust": block_robust,
     "adapt_robust": block_adapt_robust,
     "adapt_noisy": block_adapt_noisy,
+    "adapt_arm3dof": block_adapt_arm3dof,
     "faults": block_faults,
     "learning": block_learning,
     "mlp_structure": block_mlp_structure,

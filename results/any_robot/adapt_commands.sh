@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Regenerates results/any_robot/arm3dof/adapt_{mlp,gp}.json (issue 10: adaptation on a second
+# arm). The 3-DOF skew arm of tests/assets (unseen by every default), adapt's default config:
+# models learned in the run (32 arms x 5 s), then 25 s of reaching with a 0.5 kg payload at 5 s,
+# h learned online. The structured row of the same table comes from structured_commands.sh.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+for p in mlp gp; do
+  python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf predictor=$p progress=false figures=false \
+    name=s14_arm3dof_$p &
+done
+wait
+for p in mlp gp; do
+  cp "runs/adapt/s14_arm3dof_$p/metrics.json" "results/any_robot/arm3dof/adapt_$p.json"
+done
