@@ -15,3 +15,30 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+@pytest.fixture
+def crash_after(monkeypatch):
+    """``crash_after(when)``: make the next run crash like a killed process. ``Run.save`` records
+    each checkpoint's step in the returned list; after ``Run.scalars`` has written a log point for
+    which ``when(saved_steps, step, values)`` is true, the writer is flushed (the events past the
+    checkpoint are on disk, the worst case of a real kill) and ``KeyboardInterrupt`` is raised.
+    ``monkeypatch.undo()`` restores both methods before the resume."""
+    from torch_aif.experiments import runs
+
+    def install(when):
+        real_save, real_scalars, saved = runs.Run.save, runs.Run.scalars, []
+
+        def save(self, state):
+            real_save(self, state)
+            saved.append(state["step"])
+
+        def scalars(self, step, values):
+            real_scalars(self, step, values)
+            if when(saved, step, values):
+                self.writer.flush()
+                raise KeyboardInterrupt("simulated crash")
+        monkeypatch.setattr(runs.Run, "save", save)
+        monkeypatch.setattr(runs.Run, "scalars", scalars)
+        return saved
+    return install

@@ -49,25 +49,14 @@ def _tb_scalars(run_dir):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", sorted(CASES))
-def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp_path, monkeypatch, experiment):
-    from torch_aif.experiments import runs
+def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp_path, monkeypatch, crash_after,
+                                                                              experiment):
     args = CASES[experiment]
     assert _run(experiment, tmp_path, "ref", args) == 0
 
-    real_save, real_scalars, saved = runs.Run.save, runs.Run.scalars, []
-
-    def save(self, state):
-        real_save(self, state)
-        saved.append(state["step"])
-
-    def scalars(self, step, values):
-        real_scalars(self, step, values)
-        if len(saved) == 2 and step > saved[-1] - 1 and any(k.startswith("time/") for k in values):
-            # the first log point at or after the 2nd checkpoint's step: on disk, then the crash
-            self.writer.flush()
-            raise KeyboardInterrupt("simulated crash")
-    monkeypatch.setattr(runs.Run, "save", save)
-    monkeypatch.setattr(runs.Run, "scalars", scalars)
+    # the crash: at the first log point at or after the 2nd checkpoint's step, once it is on disk
+    crash_after(lambda saved, step, values: len(saved) == 2 and step > saved[-1] - 1
+                and any(k.startswith("time/") for k in values))
     with pytest.raises(KeyboardInterrupt):
         _run(experiment, tmp_path, "crash", args)
     monkeypatch.undo()

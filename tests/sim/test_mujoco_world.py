@@ -445,32 +445,20 @@ def _gif_frames(path):
 
 @needs_gl
 @pytest.mark.slow
-def test_reach_on_mujoco_resumed_writes_the_same_camera_gif(tmp_path, monkeypatch):
+def test_reach_on_mujoco_resumed_writes_the_same_camera_gif(tmp_path, monkeypatch, crash_after):
     """A reach sim=mujoco killed after its first checkpoint and resumed writes the camera.gif of an
     uninterrupted run (frame count and pixels): the frames recorded before the checkpoint come
     back from it, those the killed run recorded after it are not kept twice.
 
     0.15 s at dt 1 ms: frames at steps 50, 100, 150 (every 0.05 s), checkpoints at 60, 120 and
     150; the crash comes at the log point of step 100, after its frame was recorded."""
-    from torch_aif.experiments import cli, runs
+    from torch_aif.experiments import cli
     from torch_aif.experiments.reach import run_reach
     argv = [f"out_dir={tmp_path}", "sim=mujoco", "predictor=analytic", "duration=0.15", "checkpoint_period=0.06",
             "progress=false", "figures=false", "tensorboard=true", "threads=0"]
     assert cli.main("reach", run_reach, [*argv, "name=ref"]) == 0
 
-    real_save, real_scalars, saved = runs.Run.save, runs.Run.scalars, []
-
-    def save(self, state):
-        real_save(self, state)
-        saved.append(state["step"])
-
-    def scalars(self, step, values):
-        real_scalars(self, step, values)
-        if saved == [60] and step == 100:
-            self.writer.flush()
-            raise KeyboardInterrupt("simulated crash")
-    monkeypatch.setattr(runs.Run, "save", save)
-    monkeypatch.setattr(runs.Run, "scalars", scalars)
+    saved = crash_after(lambda saved, step, values: saved == [60] and step == 100)
     with pytest.raises(KeyboardInterrupt):
         cli.main("reach", run_reach, [*argv, "name=crash"])
     monkeypatch.undo()
