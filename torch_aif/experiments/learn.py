@@ -388,6 +388,12 @@ class OnlineH:
     ``step`` returns the samples just handed to ``h`` (``X, Y``) or ``None``. Its state is a dict
     of tensors and lists (checkpointable).
 
+    ``new_fraction``, ``steps_per_update``, ``lr``: the learner's own knobs overridden while it
+    acts (:func:`set_learner_knobs`; ``None`` keeps them). ``lr`` is the mlp's Adam rate (its
+    ``lr_min`` is lowered to it when above); its own decayed rate, ~7e-3 after ``learn``, let the
+    newest noisy samples move the bias at a held goal faster than the goal's integral action
+    follows (``results/noisy_online_lr/``).
+
     Change detection (``change`` = a :class:`~torch_aif.learners.change.ChangeDetector`, or
     ``None``): before each update the new samples are scored by ``h`` (prequential squared error
     per joint, normalised by the running variance of ``qdd`` on this stream, averaged); a declared
