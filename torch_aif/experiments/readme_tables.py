@@ -263,14 +263,8 @@ def block_adapt_seeds(res: Results) -> str:
         rec = [x["recovery_time_s"] for x in p if x["recovery_time_s"] is not None]
         first = [x["changes_detected_at_s"][0] for x in p if x["changes_detected_at_s"]]
 
-        def goals(x, after):
-            flags = [t > x["attach_at_s"] for t in x["goal_times"]]
-            n = sum(flags) if after else len(flags) - sum(flags)
-            frac = x["reach_success_after" if after else "reach_success_before"]
-            return (round(frac * n) if n else 0), n
-
         def summed(after):
-            ks = [goals(x, after) for x in p]
+            ks = [_adapt_goals(x)[1 if after else 0] for x in p]
             return f"{sum(a for a, _ in ks)}/{sum(b for _, b in ks)} (per seed {', '.join(str(a) for a, _ in ks)})"
         cells = [
             f"{len(rec)}/{len(p)}" + (f", mean {sig(sum(rec) / len(rec))} s" if rec else ""),
@@ -622,20 +616,25 @@ ADAPT_NOISY_ROWS = [
 ]
 
 
+def _adapt_goals(a: dict) -> tuple[tuple[int, int], tuple[int, int]]:
+    """``((reached, goals) before, (reached, goals) after)`` the payload, from an ``adapt``
+    metrics file (a goal whose period ends at ``attach_at_s`` counts as before)."""
+    t0, times = a["attach_at_s"], a["goal_times"]
+    nb, na = sum(t <= t0 for t in times), sum(t > t0 for t in times)
+    return (round(a["reach_success_before"] * nb), nb), (round(a["reach_success_after"] * na), na)
+
+
 def _adapt_table(res: Results, rows: list[tuple[str, str]], learned: bool = False) -> str:
     """``adapt`` runs: recovery of the prequential ``h`` error, goals before / after the payload
     (``learned``: also the held-out ``h`` nMSE of the models the run learned before acting)."""
     body = []
     for label, f in rows:
         a = res.json(f"{f}.json")
-        if learned:
-            label = [label, sig(a["learn_nmse_h"]) if a.get("learn_nmse_h") is not None else "-"]
-        t0, times = a["attach_at_s"], a["goal_times"]
-        nb, na = sum(t <= t0 for t in times), sum(t > t0 for t in times)
-        kb, ka = round(a["reach_success_before"] * nb), round(a["reach_success_after"] * na)
+        extra = [sig(a["learn_nmse_h"]) if a.get("learn_nmse_h") is not None else "-"] if learned else []
+        (kb, nb), (ka, na) = _adapt_goals(a)
         changes = ", ".join(f"{sig(t, 3)} s" for t in a["changes_detected_at_s"]) or "-"
         rec = f"{a['recovery_time_s']:.2f} s" if a.get("recovered") else "never"
-        body.append([*(label if learned else [label]), sig(a["h_err_pre"]), rec, f"{kb}/{nb}, {ka}/{na}",
+        body.append([label, *extra, sig(a["h_err_pre"]), rec, f"{kb}/{nb}, {ka}/{na}",
                      changes, f"{sig(a['h_err_peak_after'])} / {sig(a['h_err_final'])}"])
     return markdown(["run", *(["held-out `h` nMSE before acting"] if learned else []),
                      "pre-payload recent `h` nMSE", "back within 1.5x after",
