@@ -2,7 +2,7 @@
 # Regenerates results/noisy_online_lr/*.json (issue 14: the MLP's online learning rate while
 # reaching with noisy sensors). Default arm, sim=noisy agent=noisy (0.01 rad, 0.05 rad/s, 1 px),
 # models learned under that noise as in results/noisy_online/ (32 arms x 5 s, smoothed targets),
-# then reach to the home goal + 10 random joint goals for 5 s, goal seeds 0, 1, 2.
+# then reach to the home goal + 10 random joint goals for 5 s, goal seeds 0, 1, 2; the 3-DOF arm, seed 0.
 # online.lr=null is the rate before (the learner's own decayed rate); the default is now 1e-3.
 # Runs go to runs/ (ignored); the metrics are copied here. JOBS=2 runs two at a time.
 set -euo pipefail
@@ -27,8 +27,15 @@ for s in 0 1 2; do
 done
 jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp online.lr=null name=nol_clean_before_s0")
 jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp name=nol_clean_now_s0")
+# a second body: the 3-DOF skew arm of tests/assets, its own models learned under noise, seed 0
+A3=robot.urdf=tests/assets/arm3dof_skew.urdf
+python train/learn.py $A3 predictor=mlp $N learn.duration=5 learn.eval_period=1.0 learn.heldout_duration=3.0 \
+  learn.qdd_target=smoothed name=nol3_noisy_mlp
+P="$A3 $N agent=noisy $R pretrained=runs/learn/nol3_noisy_mlp seed=0"
+jobs+=("$P online.lr=null name=nol3_noisy_before_s0")
+jobs+=("$P name=nol3_noisy_now_s0")
 printf '%s\n' "${jobs[@]}" | xargs -P "$JOBS" -I{} sh -c 'python train/reach.py {} > /dev/null'
-for r in learn/nol_noisy_mlp learn/nol_clean_mlp; do
+for r in learn/nol_noisy_mlp learn/nol_clean_mlp learn/nol3_noisy_mlp; do
   cp "runs/$r/metrics.json" "results/noisy_online_lr/${r//\//_}.json"
 done
 for j in "${jobs[@]}"; do

@@ -507,6 +507,8 @@ NOISY_LR_ROWS = [
      "nol_noisy_lr5e-4_ki0"),
     ("noise-free, `online.lr=null` (before)", "learn_nol_clean_mlp", "nol_clean_before"),
     ("noise-free, `online.lr=1e-3` (now, default)", "learn_nol_clean_mlp", "nol_clean_now"),
+    ("3-DOF skew arm, noisy sensors, `online.lr=null` (before)", "learn_nol3_noisy_mlp", "nol3_noisy_before"),
+    ("3-DOF skew arm, noisy sensors, `online.lr=1e-3` (now, default)", "learn_nol3_noisy_mlp", "nol3_noisy_now"),
 ]
 
 
@@ -514,7 +516,7 @@ def block_noisy_online_lr(res: Results) -> str:
     """The MLP's rate while reaching (:data:`NOISY_LR_ROWS`): per row the held-out ``h`` nMSE of
     the models it starts from, the joint goals within 0.01 rad per goal seed, and their sum."""
     d = "noisy_online_lr"
-    seeds = sorted({int(m.group(1)) for rel in res.glob(f"{d}/reach_nol_*_s*.json")
+    seeds = sorted({int(m.group(1)) for rel in res.glob(f"{d}/reach_nol*_s*.json")
                     for m in [re.search(r"_s(\d+)\.json$", rel)] if m})
     rows = []
     for label, learn, stem in NOISY_LR_ROWS:
@@ -528,7 +530,7 @@ def block_noisy_online_lr(res: Results) -> str:
             k, n = k + r["n_success"], n + r["n_goals"]
             cells.append(goals(r, list_misses=0))
         rows.append([label, sig(res.json(f"{d}/{learn}.json")["nmse_h"])] + cells + [f"{k}/{n}"])
-    return markdown(["default arm, mlp, `h` online while reaching", "held-out nMSE `h`"]
+    return markdown(["mlp (default arm unless named), `h` online while reaching", "held-out nMSE `h`"]
                     + [f"goals, seed {s}" for s in seeds] + ["sum"], rows)
 
 
