@@ -25,9 +25,12 @@ online:
   update_period: 0.05
   new_fraction: 0.75    # while acting: 3/4 of each mini-batch from the newest samples
   steps_per_update: 20
-  lr: 1.0e-3            # mlp: Adam's rate while acting (its own decayed rate, ~7e-3 after learn, chased the
-                        # newest noisy samples: noisy default arm 1/11 and 2/11 goals -> 6/11 and 7/11,
-                        # results/noisy_online_lr/); null = keep the learner's rate
+  lr: 5.0e-4            # mlp: Adam's rate while acting (its own decayed rate, ~7e-3 after learn, chased the
+                        # newest noisy samples; results/noisy_online_lr/, results/noisy_online_g_v/);
+                        # null = keep the learner's rate
+  learn_g_v: true       # g_v learns online too (from the sensed q, v): its bias at the held posture no
+                        # longer pulls the belief off the encoders (noisy default arm, goal seeds 0-5:
+                        # 40/66 goals -> see results/noisy_online_g_v/)
 goal:
   kind: joint
   q: null              # null = the home goal: [0.1, -0.1] on the default arm (the paper's Fig. 6 goal)

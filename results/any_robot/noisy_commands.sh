@@ -15,7 +15,7 @@ cd "$(dirname "$0")/../.."
 source results/any_robot/common.sh
 for robot in default arm3dof ur5 panda; do
   RO=$(robot_override $robot)
-  N="$RO sim=noisy agent=noisy goal.n_random=20 figures=false progress=false"
+  N="$RO sim=noisy agent=noisy goal.n_random=20 figures=false progress=false online.learn_g_v=false"
   python train/reach.py $N predictor=analytic name=s12_${robot}_noisy_analytic
   python train/reach.py $N g_v=projective h=inertial name=s12_${robot}_noisy_structured
   cp "runs/reach/s12_${robot}_noisy_analytic/metrics.json" "results/any_robot/$robot/reach_noisy_analytic.json"
@@ -26,7 +26,7 @@ python train/readme_tables.py
 # The Panda with higher encoder precisions (p_q 240, p_qd 200: what an exponent 1/2 in f_s would
 # give, capped at the defaults; the rule raises the given 69.27 by f_s = 3.465), README's text:
 RO=$(robot_override panda)
-N="$RO sim=noisy agent=noisy goal.n_random=20 figures=false progress=false agent.p_q=69.27 agent.p_qd=69.27"
+N="$RO sim=noisy agent=noisy goal.n_random=20 figures=false progress=false online.learn_g_v=false agent.p_q=69.27 agent.p_qd=69.27"
 python train/reach.py $N predictor=analytic name=s12_panda_noisy_analytic_p240
 python train/reach.py $N g_v=projective h=inertial name=s12_panda_noisy_structured_p240
 cp runs/reach/s12_panda_noisy_analytic_p240/metrics.json results/any_robot/panda/reach_noisy_analytic_p240.json

@@ -12,7 +12,7 @@ python train/learn.py predictor=mlp $N $L learn.qdd_target=smoothed name=noisy_m
 # the rows measured before the goal's integral action existed: agent.goal_ki=0 reproduces them
 # online.lr=null: the MLP's own rate while acting, as when these rows were made (reach's default is
 # now 1e-3, results/noisy_online_lr/); the MLP rows still differ at HEAD: its learn defaults changed since
-R="agent=noisy goal.n_random=10 figures=false agent.goal_ki=0 online.lr=null"
+R="agent=noisy goal.n_random=10 figures=false agent.goal_ki=0 online.lr=null online.learn_g_v=false"
 python train/reach.py predictor=analytic $N $R name=noisy_analytic
 python train/reach.py predictor=gp $N $R pretrained=runs/learn/noisy_gp learn_online=false name=noisy_gp_off
 python train/reach.py predictor=gp $N $R pretrained=runs/learn/noisy_gp online.qdd_target=finite_difference name=noisy_gp_fd
@@ -26,7 +26,7 @@ python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm onl
 python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed name=noisy_mlp_sm
 python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 pretrained=runs/learn/noisy_mlp_sm online.qdd_target=finite_difference name=noisy_mlp_fd
 # the default agent: integral action of the joint goal (agent.goal_ki=1, band 0.15 rad)
-R="agent=noisy goal.n_random=10 figures=false online.lr=null"
+R="agent=noisy goal.n_random=10 figures=false online.lr=null online.learn_g_v=false"
 python train/reach.py predictor=gp $N $R pretrained=runs/learn/noisy_gp_sm name=noisy_gp_sm_ki
 python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm name=noisy_mlp_sm_ki15
 mkdir -p results/noisy_online/default

@@ -12,7 +12,7 @@ G="sim.noise.glitch_rate=0.001"
 for robot in default arm3dof; do
   if [ "$robot" = default ]; then RO=""; else RO="robot.urdf=tests/assets/arm3dof_skew.urdf"; fi
   python train/learn.py predictor=gp $N $L $RO name=robust_${robot}_gp
-  R="predictor=gp $N agent=noisy goal.n_random=10 figures=false $RO pretrained=runs/learn/robust_${robot}_gp"
+  R="predictor=gp $N agent=noisy goal.n_random=10 figures=false online.learn_g_v=false $RO pretrained=runs/learn/robust_${robot}_gp"
   python train/reach.py $R name=robust_${robot}_noisy
   python train/reach.py $R $G learn_online=false name=robust_${robot}_glitch_off
   python train/reach.py $R $G name=robust_${robot}_glitch
@@ -35,7 +35,7 @@ cp runs/adapt/robust_adapt_ki1/metrics.json results/robust/default/adapt_mlp_gat
 # under the noise, then the same two reaches (noisy; noisy + 0.1 % glitches, online learning on)
 S="g_v=projective h=inertial robot.urdf=tests/assets/arm3dof_skew.urdf"
 python train/learn.py $S $N $L name=robust_arm3dof_structured
-R="$S $N agent=noisy goal.n_random=10 figures=false pretrained=runs/learn/robust_arm3dof_structured"
+R="$S $N agent=noisy goal.n_random=10 figures=false online.learn_g_v=false pretrained=runs/learn/robust_arm3dof_structured"
 python train/reach.py $R name=robust_arm3dof_structured_noisy
 python train/reach.py $R $G name=robust_arm3dof_structured_glitch
 for r in learn/robust_arm3dof_structured reach/robust_arm3dof_structured_noisy reach/robust_arm3dof_structured_glitch; do

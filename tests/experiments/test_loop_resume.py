@@ -29,13 +29,19 @@ CASES = {
     "adapt": ["h=inertial", "duration=0.05", "attach_at=0.02", "goal_period=0.02", "online.sample_period=0.004",
               "online.update_period=0.02", "online.recent_window=0.008"],
     "learn": ["g_v=mlp", "h=mlp", *MLP, "learn.duration=0.05", "learn.eval_period=0.012"],
+    # reach with both models learned in the run and learned online while acting (h and g_v:
+    # their Adam states and replay buffers in the checkpoint)
+    # (the models from a short learn run first: pretrained=...)
+    "reach_online": ["duration=0.05", "goal.q=[0.1,-0.1]", "goal.n_random=1", "predictor=mlp", *MLP,
+                     "online.sample_period=0.004", "online.update_period=0.01", "online.learn_g_v=true"],
 }
 #: the step of the last ``time/step_ms`` point
-LAST_LOG = {"reach": 25, "perceive": 25, "adapt": 25, "learn": 24}
+LAST_LOG = {"reach": 25, "perceive": 25, "adapt": 25, "learn": 24, "reach_online": 25}
 
 
-def _run(experiment, out, name, args):
+def _run(case, out, name, args):
     from importlib import import_module
+    experiment = case.split("_")[0]
     fn = getattr(import_module(f"torch_aif.experiments.{experiment}"), f"run_{experiment}")
     return cli.main(experiment, fn, [f"out_dir={out}", f"name={name}", "threads=0", *COMMON, *args])
 
@@ -52,6 +58,9 @@ def _tb_scalars(run_dir):
 def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp_path, monkeypatch, crash_after,
                                                                               experiment):
     args = CASES[experiment]
+    if experiment == "reach_online":
+        assert _run("learn", tmp_path, "models", CASES["learn"]) == 0
+        args = [*args, f"pretrained={tmp_path / 'learn' / 'models'}"]
     assert _run(experiment, tmp_path, "ref", args) == 0
 
     # the crash: at the first log point at or after the 2nd checkpoint's step, once it is on disk
@@ -60,11 +69,13 @@ def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp
     with pytest.raises(KeyboardInterrupt):
         _run(experiment, tmp_path, "crash", args)
     monkeypatch.undo()
-    crashed = tmp_path / experiment / "crash"
+    crashed = tmp_path / experiment.split("_")[0] / "crash"
     assert not (crashed / "metrics.json").exists()
     assert _run(experiment, tmp_path, "crash", args) == 0
 
-    a, b = _tb_scalars(tmp_path / experiment / "ref"), _tb_scalars(crashed)
+    a, b = _tb_scalars(tmp_path / experiment.split("_")[0] / "ref"), _tb_scalars(crashed)
+    if experiment == "reach_online":     # both models learned while acting
+        assert "learn/h/loss" in a and "learn/g_v/loss" in a
     assert sorted(a) == sorted(b)
     assert a["time/step_ms"][-1][0] == LAST_LOG[experiment]   # reach, adapt, perceive: by log_at_end
     if experiment == "learn":

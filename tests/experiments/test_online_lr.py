@@ -1,5 +1,5 @@
 """``online.lr``: the MLP's Adam rate while acting (``experiments.learn.OnlineH``), the reach
-default (1e-3) and what an explicit ``null`` keeps."""
+default (5e-4) and what an explicit ``null`` keeps."""
 import torch
 
 from torch_aif.experiments.config import compose
@@ -65,6 +65,6 @@ def test_online_lr_none_keeps_the_learner_rate_and_same_updates():
 
 
 def test_reach_default_and_null_override():
-    assert compose("reach", []).online.lr == 1e-3
+    assert compose("reach", []).online.lr == 5e-4      # with g_v learned online (results/noisy_online_g_v/)
     assert compose("reach", ["online.lr=null"]).online.lr is None
     assert compose("adapt", []).online.lr is None      # adaptation keeps the learner's fast rate

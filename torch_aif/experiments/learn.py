@@ -28,6 +28,7 @@ killed run resumes and ends exactly as an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from pathlib import Path
 
@@ -392,7 +393,11 @@ class OnlineH:
     acts (:func:`set_learner_knobs`; ``None`` keeps them). ``lr`` is the mlp's Adam rate (its
     ``lr_min`` is lowered to it when above); its own decayed rate, ~7e-3 after ``learn``, let the
     newest noisy samples move the bias at a held goal faster than the goal's integral action
-    follows (``results/noisy_online_lr/``).
+    follows (``results/noisy_online_lr/``). ``average_tau`` (s, 0 = off): the mlp serves a
+    running average of its trained weights, factor ``exp(-update_period / average_tau)`` per
+    update (``MLPPredictor.average``; measured in ``results/noisy_online_g_v/``: it did not help).
+    ``g_v`` (a predictor, or ``None``): learned online too, from the sensed ``(q, v)`` pair of
+    each sample whose marker is visible, with the same knobs (reach's ``online.learn_g_v``).
 
     Change detection (``change`` = a :class:`~torch_aif.learners.change.ChangeDetector`, or
     ``None``): before each update the new samples are scored by ``h`` (prequential squared error
@@ -403,16 +408,21 @@ class OnlineH:
 
     def __init__(self, h, dt: float, sample_period: float, update_period: float, q_lower, q_upper,
                  new_fraction=None, steps_per_update=None, change=None, qdd_target: str = "finite_difference",
-                 qdd_window: float = 0.05, lr=None):
+                 qdd_window: float = 0.05, lr=None, average_tau: float = 0.0, g_v=None):
         from torch_aif.learners.smoothing import WindowedAcceleration
         if qdd_target not in ONLINE_QDD_TARGETS:
             raise ValueError(f"OnlineH: qdd_target must be one of {ONLINE_QDD_TARGETS}, got {qdd_target!r}")
         self.h, self.dt = h, dt
+        self.g_v = g_v
+        if g_v is not None:
+            set_learner_knobs(g_v, new_fraction=new_fraction, steps_per_update=steps_per_update, lr=lr,
+                              lr_min=None if lr is None or not hasattr(g_v, "lr_min") else min(g_v.lr_min, lr))
         self.qdd_target = qdd_target
         self.smoother = (WindowedAcceleration(dt, qdd_window, q_lower, q_upper)
                          if qdd_target == "smoothed" else None)
         set_learner_knobs(h, new_fraction=new_fraction, steps_per_update=steps_per_update, lr=lr,
-                          lr_min=None if lr is None or not hasattr(h, "lr_min") else min(h.lr_min, lr))
+                          lr_min=None if lr is None or not hasattr(h, "lr_min") else min(h.lr_min, lr),
+                          average=math.exp(-update_period / average_tau) if average_tau > 0 else None)
         self.every_sample = max(1, round(sample_period / dt))
         self.every_update = max(self.every_sample, round(update_period / dt))
         self.q_lower, self.q_upper = q_lower, q_upper
@@ -447,8 +457,13 @@ class OnlineH:
         out = None
         if self.k % self.every_update == 0:
             xs, ys = self.st.pending["xh"], self.st.pending["yh"]
+            xg, yg = self.st.pending["xg"], self.st.pending["yg"]
             self.st.pending["xh"], self.st.pending["yh"] = [], []
             self.st.pending["xg"], self.st.pending["yg"] = [], []
+            if self.g_v is not None and xg and sum(x.shape[0] for x in xg):
+                sg = self.g_v.update(torch.cat(xg), torch.cat(yg))
+                self.last_stats.update({f"learn/g_v/{k}": float(v) for k, v in sg.items()
+                                        if isinstance(v, (int, float))})
             if xs and sum(x.shape[0] for x in xs):
                 X, Y = torch.cat(xs), torch.cat(ys)
                 if before_update is not None:
@@ -460,7 +475,8 @@ class OnlineH:
                     changed = True
                 t0 = time.perf_counter()
                 s = self.h.update(X, Y)
-                self.last_stats = {f"learn/h/{k}": float(v) for k, v in s.items() if isinstance(v, (int, float))}
+                self.last_stats = {**{k: v for k, v in self.last_stats.items() if k.startswith("learn/g_v/")},
+                                   **{f"learn/h/{k}": float(v) for k, v in s.items() if isinstance(v, (int, float))}}
                 self.last_stats["learn/h/update_ms"] = 1e3 * (time.perf_counter() - t0)
                 if self.change is not None:
                     self.last_stats["learn/h/change_detected"] = float(changed)
@@ -484,12 +500,14 @@ class OnlineH:
             self.change.load_state_dict(d["change"])
 
 
-def make_online_h(h, online, dt: float, arm, noise_qd: float) -> OnlineH:
+def make_online_h(h, online, dt: float, arm, noise_qd: float, g_v=None) -> OnlineH:
     """The :class:`OnlineH` of the ``online`` config (reach, adapt), readout mode switched on if
-    set; ``online.qdd_target=auto`` resolved from the velocity noise ``noise_qd``."""
+    set; ``online.qdd_target=auto`` resolved from the velocity noise ``noise_qd``; ``g_v``: also
+    learned online (``online.learn_g_v``)."""
     out = OnlineH(h, dt, online.sample_period, online.update_period, arm.q_lower, arm.q_upper,
                   online.new_fraction, online.steps_per_update, make_change_detector(online),
-                  resolve_qdd_target(online.qdd_target, noise_qd), online.qdd_window, online.lr)
+                  resolve_qdd_target(online.qdd_target, noise_qd), online.qdd_window, online.lr,
+                  online.average_tau, g_v=g_v)
     enable_readout(h, online)
     return out
 

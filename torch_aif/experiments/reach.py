@@ -189,7 +189,8 @@ def run_reach(cfg, run_dir=None) -> dict:
 
     online = None
     if cfg.learn_online and cfg.h.kind != "analytic":
-        online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd)
+        online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd,
+                               g_v=g_v if cfg.online.learn_g_v and cfg.g_v.kind != "analytic" else None)
     total = max(1, round(cfg.duration / dt))
     rec = Recorder()
     # first time each arm entered the tolerance for good (reset when it leaves), -1 = not yet
@@ -212,6 +213,8 @@ def run_reach(cfg, run_dir=None) -> dict:
             frames.load_state_dict(ckpt["frames"])
         if online is not None:
             h.load_state_dict(ckpt["h"])
+            if online.g_v is not None:
+                g_v.load_state_dict(ckpt["g_v"])
             online.load_state_dict(ckpt["online"])
             torch.set_rng_state(ckpt["torch_rng"])
 
@@ -247,6 +250,8 @@ def run_reach(cfg, run_dir=None) -> dict:
             out["frames"] = frames.state_dict()
         if online is not None:
             out.update(h=h.state_dict(), online=online.state_dict(), torch_rng=torch.get_rng_state())
+            if online.g_v is not None:
+                out["g_v"] = g_v.state_dict()
         return out
 
     # the MuJoCo world's camera: arm 0's frames (detection, g_v(mu)) to tensorboard and camera.gif;
@@ -267,7 +272,8 @@ def run_reach(cfg, run_dir=None) -> dict:
     reached_t = t_in[success]
     metrics = {
         "experiment": "reach", "goal_kind": kind, "learn_online": online is not None,
-        "online_qdd_target": None if online is None else online.qdd_target, "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
+        "online_qdd_target": None if online is None else online.qdd_target,
+        "learn_g_v_online": online is not None and online.g_v is not None, "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
         "n_goals": B, "tolerance": tol, "duration_s": total * dt,
         "success_fraction": float(success.double().mean()), "n_success": int(success.sum()),
         "final_error_mean": float(final_err.mean()), "final_error_max": float(final_err.max()),

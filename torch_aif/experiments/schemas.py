@@ -619,6 +619,12 @@ class OnlineLearning:
     new_fraction: Optional[float] = None
     steps_per_update: Optional[int] = None
     lr: Optional[float] = None
+    # mlp only: the served weights are a running average of the trained ones with this time
+    # constant (s; MLPPredictor.average = exp(-update_period / average_tau)); 0 = off
+    average_tau: float = 0.0
+    # reach: g_v keeps learning too, from the sensed (q, v) pairs of the same stream, with the
+    # same knobs (new_fraction, steps_per_update, lr)
+    learn_g_v: bool = False
     # mlp only: > 0 switches h to readout adaptation (MLPPredictor.enable_readout_adaptation):
     # hidden layers frozen, the last layer refit by ridge regression on the newest
     # readout_window seconds of samples, towards the readout it had before (weight readout_ridge)
@@ -649,6 +655,7 @@ class OnlineLearning:
             ge(prefix, "steps_per_update", self.steps_per_update, 1)
         if self.lr is not None:
             gt0(prefix, "lr", self.lr)
+        ge0(prefix, "average_tau", self.average_tau)
 
 
 def check_readout(prefix: str, online: OnlineLearning, h_kind: str) -> None:

@@ -39,6 +39,21 @@ Continual training (one call of ``update(x, y)`` with ``N`` new samples):
    ``rollbacks: 1``. The new samples stay in the replay buffer (the base class already rejects
    non-finite rows, so a finite outlier is what can be left; clipping bounds its pull).
 
+Served weights as a running average (opt-in, ``average > 0``; Polyak-Ruppert averaging): the
+Adam steps move a *trained* copy of the weights ``theta_t``; predictions use the served weights
+
+    theta_s <- average * theta_s + (1 - average) * theta_t      (once per ``update`` call)
+
+so the served model follows the trained one with a lag of ``average / (1 - average)`` calls but
+without the step-to-step scatter that noisy targets put into SGD's iterates (the trained copy
+keeps Adam's trajectory: averaging changes what is predicted, not how training proceeds). For
+learning while acting with noisy sensors the idea was that the newest noisy samples move the
+trained model's value at a held goal every call while the served average moves far less; measured
+on the noisy default arm (``results/noisy_online_g_v/``) it does not help: its lag slows the
+learning that the reach needs (fewer goals reached). ``forget_samples`` (a declared change of
+the body) restarts the average at the trained weights, so a payload is not averaged away.
+``average = 0`` (default): one set of weights, exactly as without the option.
+
 Rigid-body structure (opt-in, ``structure="rigid_body"``, for ``h``: ``x = (a, q, qd)`` with
 ``n`` joints each, ``y = qdd``): every rigid-body arm with viscous joint damping obeys
 
@@ -101,6 +116,13 @@ DEFAULT_LR_DECAY_STEPS = 1000
 DEFAULT_MAX_GRAD_NORM = 1.0
 
 
+def check_average(average) -> None:
+    """``average`` (served-weight averaging factor) must be a number in ``[0, 1)``."""
+    if not (isinstance(average, (int, float)) and not isinstance(average, bool)
+            and 0.0 <= float(average) < 1.0):
+        raise ValueError(f"MLPPredictor: average must be a number in [0, 1) (0 = off), got {average!r}")
+
+
 class MLPPredictor(Predictor):
     """Multi-layer perceptron predictor ``(..., in_features) -> (..., out_features)``.
 
@@ -128,6 +150,8 @@ class MLPPredictor(Predictor):
             on the bench stream below the norms are ~0.3 (median) and < 0.61 after the first 500
             samples, so it only acts on the first steps and on outliers; 0 = off).
         seed: seeds the weight init and the buffer's sampler.
+        average: in ``[0, 1)``: the served weights are a running average of the trained ones with
+            this factor per ``update`` call (module doc; default 0 = off).
         structure: ``"plain"`` (default: ``y = f(x)``) or ``"rigid_body"`` (module doc; needs
             ``in_features = 3 * out_features``).
         revolute: for ``"rigid_body"``, one bool per joint (default all revolute): which joint
@@ -159,7 +183,7 @@ class MLPPredictor(Predictor):
                  new_fraction: float = DEFAULT_NEW_FRACTION, buffer_capacity: int = 20000,
                  buffer_policy: str = "fifo", warmup: int = 2000, weight_decay: float = 0.0,
                  max_grad_norm: float = DEFAULT_MAX_GRAD_NORM, seed: int = 0,
-                 structure: str = "plain", revolute=None):
+                 structure: str = "plain", revolute=None, average: float = 0.0):
         super().__init__(in_features, out_features)
         if structure not in STRUCTURES:
             raise ValueError(f"MLPPredictor: unknown structure {structure!r}; valid: {', '.join(STRUCTURES)}")
@@ -200,6 +224,7 @@ class MLPPredictor(Predictor):
                 raise ValueError(f"MLPPredictor: {name} must be an int >= 0, got {val!r}")
         if not (0.0 <= float(new_fraction) <= 1.0):
             raise ValueError(f"MLPPredictor: new_fraction must be in [0, 1], got {new_fraction!r}")
+        check_average(average)
         self.hidden = hidden
         self.activation = activation
         self.lr, self.lr_min, self.lr_decay_steps = float(lr), float(lr_min), lr_decay_steps
@@ -210,6 +235,8 @@ class MLPPredictor(Predictor):
         self.new_fraction = float(new_fraction)
         self.warmup = warmup
         self.weight_decay = float(weight_decay)
+        self.average = float(average)
+        self._trained = None    # the trained weights when average > 0 (module doc), else None
 
         gen = torch.Generator().manual_seed(int(seed))
         d_net_in, d_net_out = in_features, out_features
@@ -510,9 +537,10 @@ class MLPPredictor(Predictor):
             yb = torch.cat([y[idx].reshape(steps, n_new, dy), yo.reshape(steps, n_old, dy)], 1)
         xb = ((xb - mx) / sx).reshape(steps, self.batch_size, dx)
         yb = ((yb - my) / sy).reshape(steps, self.batch_size, dy)
+        params = self._params
+        served = self._to_trained(params)      # None unless averaging: then params hold theta_t
         tensors = self._save_snapshot(opt)
         n_steps0 = int(self.n_steps)
-        params = self._params
         losses, gnorm = [], None
         with torch.no_grad():
             for i in range(steps):
@@ -539,32 +567,68 @@ class MLPPredictor(Predictor):
                 else:  # Adam had no state before this call: back to none
                     torch._foreach_copy_(now[:len(params)], self._snap[:len(params)])
                     opt.state.clear()
+            if served is not None:             # back to the served weights of before the call
+                with torch.no_grad():
+                    torch._foreach_copy_(params, served)
             self.n_steps.fill_(n_steps0)
             self.n_rollbacks += 1
             out.update(rollbacks=1.0, steps=0.0)
             return {"loss": float("nan"), "loss_mean": float("nan"), **out}
+        if served is not None:
+            self._to_served(params, served)
         self._last["loss"] = float(losses[-1])
         out.update(lr=self.current_lr(), grad_norm=float(gnorm) if gnorm is not None else float("nan"))
         return {"loss": self._last["loss"], "loss_mean": float(losses.mean()), **out}
 
+    @torch.no_grad()
+    def _to_trained(self, params):
+        """Averaging on: put the trained weights into ``params`` (which the Adam steps move) and
+        return a copy of the served ones; off: ``None``, nothing changes. The first averaged call
+        starts the trained copy at the served weights."""
+        if self.average <= 0.0:
+            return None
+        served = [p.detach().clone() for p in params]
+        if self._trained is None or len(self._trained) != len(params):
+            self._trained = [t.clone() for t in served]
+        elif self._trained[0].dtype != params[0].dtype or self._trained[0].device != params[0].device:
+            self._trained = [t.to(p) for t, p in zip(self._trained, params)]
+        torch._foreach_copy_(params, self._trained)
+        return served
+
+    @torch.no_grad()
+    def _to_served(self, params, served) -> None:
+        """After the steps: keep ``params`` as the new trained weights and serve
+        ``average * served + (1 - average) * trained`` (module doc)."""
+        torch._foreach_copy_(self._trained, params)
+        torch._foreach_copy_(params, served)
+        torch._foreach_lerp_(params, self._trained, 1.0 - self.average)
+
     def forget_samples(self) -> int:
-        """Clear the replay buffer (after a change of the body; see ``learners.change``)."""
+        """Clear the replay buffer (after a change of the body; see ``learners.change``); with
+        averaging on, the served weights restart at the trained ones."""
         n = len(self.buffer)
         self.buffer.clear()
+        if self._trained is not None:
+            with torch.no_grad():
+                torch._foreach_copy_(list(self.net.parameters()), self._trained)
         return n
 
     # ------------------------------------------------------------------ state
     def get_extra_state(self):
         opt = self._opt.state_dict() if self._opt is not None else getattr(self, "_pending_opt_state", None)
         # deep copy: Adam updates its moment tensors in place, a saved state must not change
-        return {"optimizer": copy.deepcopy(opt)}
+        trained = None if self._trained is None else [t.detach().clone() for t in self._trained]
+        return {"optimizer": copy.deepcopy(opt), "trained": trained}
 
     def set_extra_state(self, state) -> None:
         self._opt = None
         self._pending_opt_state = state.get("optimizer")
+        trained = state.get("trained")
+        self._trained = None if trained is None else [t.clone() for t in trained]
 
     def extra_repr(self) -> str:
         return (f"{super().extra_repr()}, hidden={self.hidden}, activation={self.activation!r}, "
                 f"lr={self.lr}, steps_per_update={self.steps_per_update}, replay_ratio={self.replay_ratio}, "
                 f"batch_size={self.batch_size}, max_grad_norm={self.max_grad_norm}, "
-                f"new_fraction={self.new_fraction}, warmup={self.warmup}, structure={self.structure!r}")
+                f"new_fraction={self.new_fraction}, warmup={self.warmup}, structure={self.structure!r}, "
+                f"average={self.average}")

@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Regenerates results/noisy_online_g_v/*.json (issue 14: learning g_v online too, and the MLP's
+# served-weight average, while reaching with noisy sensors). Default arm, sim=noisy agent=noisy
+# (0.01 rad, 0.05 rad/s, 1 px), the models learned under that noise as in results/noisy_online_lr/
+# (32 arms x 5 s, smoothed targets), then reach to the home goal + 10 random joint goals for 5 s,
+# goal seeds 0-5 (3-5 were run after the default was chosen on 0-2); the noise-free models and the
+# 3-DOF skew arm, seed 0. Every row names online.lr and online.learn_g_v, so that the commands stay
+# what they were when reach's defaults move (the default is now lr 5e-4 with g_v learned online).
+# Runs go to runs/ (ignored); the metrics are copied here. JOBS=2 runs two at a time.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+JOBS=${JOBS:-2}
+N="sim=noisy progress=false"
+L="learn.duration=5 learn.eval_period=1.0 learn.heldout_duration=3.0 learn.qdd_target=smoothed"
+A3=robot.urdf=tests/assets/arm3dof_skew.urdf
+S3="g_v=projective h=inertial $A3"
+printf '%s\n' "predictor=mlp $N $L name=nol_noisy_mlp" "predictor=mlp progress=false name=nol_clean_mlp" \
+  "$A3 predictor=mlp $N $L name=nol3_noisy_mlp" "predictor=gp $N $L name=gvo_noisy_gp" \
+  "$S3 $N $L name=gvo3_noisy_structured" | xargs -P "$JOBS" -I{} sh -c 'python train/learn.py {} > /dev/null'
+R="predictor=mlp goal.n_random=10 figures=false"
+OLD="online.lr=1e-3 online.learn_g_v=false"     # reach's defaults before this change
+G5="online.lr=5e-4 online.learn_g_v=true"       # now the default
+jobs=()
+for s in 0 1 2 3 4 5; do
+  P="$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s"
+  jobs+=("$P $OLD name=gvo_base_s$s")
+  jobs+=("$P $G5 name=gvo_g5_s$s")
+  jobs+=("$P $G5 online.qdd_window=0.1 name=gvo_g5_w10_s$s")
+done
+for s in 0 1 2; do
+  P="$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s"
+  jobs+=("$P online.lr=1e-3 online.learn_g_v=true name=gvo_g1_s$s")
+  jobs+=("$P online.lr=3e-4 online.learn_g_v=true name=gvo_g3_s$s")
+  jobs+=("$P $G5 agent.goal_i_band=0.05 name=gvo_g5_band05_s$s")
+  # the MLP serving a running average of its trained weights (time constant 1 s), g_v fixed
+  jobs+=("$P $OLD online.average_tau=1.0 name=gvo_avg1_s$s")
+done
+jobs+=("$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=0 $OLD online.average_tau=3.0 name=gvo_avg3_s0")
+jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp seed=0 $OLD name=gvo_clean_base_s0")
+jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp seed=0 $G5 name=gvo_clean_g5_s0")
+jobs+=("$A3 $N agent=noisy $R pretrained=runs/learn/nol3_noisy_mlp seed=0 $OLD name=gvo3_base_s0")
+jobs+=("$A3 $N agent=noisy $R pretrained=runs/learn/nol3_noisy_mlp seed=0 $G5 name=gvo3_g5_s0")
+# other learners, the same two settings: the GP (default arm, seeds 0-2) and the learners that
+# know the kinematics (g_v=projective h=inertial) on the 3-DOF arm, seed 0
+for s in 0 1 2; do
+  P="$N agent=noisy goal.n_random=10 figures=false predictor=gp pretrained=runs/learn/gvo_noisy_gp seed=$s"
+  jobs+=("$P $OLD name=gvo_gp_base_s$s")
+  jobs+=("$P $G5 name=gvo_gp_g5_s$s")
+done
+P="$S3 $N agent=noisy goal.n_random=10 figures=false pretrained=runs/learn/gvo3_noisy_structured seed=0"
+jobs+=("$P $OLD name=gvo3_structured_base_s0")
+jobs+=("$P $G5 name=gvo3_structured_g5_s0")
+printf '%s\n' "${jobs[@]}" | xargs -P "$JOBS" -I{} sh -c 'python train/reach.py {} > /dev/null'
+for r in nol_noisy_mlp nol_clean_mlp nol3_noisy_mlp gvo_noisy_gp gvo3_noisy_structured; do
+  cp "runs/learn/$r/metrics.json" "results/noisy_online_g_v/learn_$r.json"
+done
+for j in "${jobs[@]}"; do
+  n=${j##*name=}
+  cp "runs/reach/$n/metrics.json" "results/noisy_online_g_v/reach_$n.json"
+done
