@@ -28,9 +28,9 @@ online:
   lr: 5.0e-4            # mlp: Adam's rate while acting (its own decayed rate, ~7e-3 after learn, chased the
                         # newest noisy samples; results/noisy_online_lr/, results/noisy_online_g_v/);
                         # null = keep the learner's rate
-  learn_g_v: true       # g_v learns online too (from the sensed q, v): its bias at the held posture no
-                        # longer pulls the belief off the encoders (noisy default arm, goal seeds 0-5:
-                        # 40/66 goals -> see results/noisy_online_g_v/)
+  learn_g_v: true       # g_v learns online too (from the sensed q, v): its bias at a held posture no
+                        # longer pulls the belief off the true angle (noisy default arm, mlp, goal
+                        # seeds 0-5: 44/66 goals at lr 1e-3 with g_v fixed -> 63/66; results/noisy_online_g_v/)
 goal:
   kind: joint
   q: null              # null = the home goal: [0.1, -0.1] on the default arm (the paper's Fig. 6 goal)

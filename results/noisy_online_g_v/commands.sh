@@ -51,6 +51,13 @@ P="$S3 $N agent=noisy goal.n_random=10 figures=false pretrained=runs/learn/gvo3_
 jobs+=("$P $OLD name=gvo3_structured_base_s0")
 jobs+=("$P $G5 name=gvo3_structured_g5_s0")
 printf '%s\n' "${jobs[@]}" | xargs -P "$JOBS" -I{} sh -c 'python train/reach.py {} > /dev/null'
+# adapt (0.5 kg at 5 s) with the same noisy MLP: g_v fixed (adapt's default) and learned online
+ajobs=("online.learn_g_v=false name=gvo_adapt_base" "online.learn_g_v=true name=gvo_adapt_g")
+printf '%s\n' "${ajobs[@]}" | xargs -P "$JOBS" -I{} sh -c \
+  "python train/adapt.py predictor=mlp $N agent=noisy pretrained=runs/learn/nol_noisy_mlp {} > /dev/null"
+for n in gvo_adapt_base gvo_adapt_g; do
+  cp "runs/adapt/$n/metrics.json" "results/noisy_online_g_v/adapt_$n.json"
+done
 for r in nol_noisy_mlp nol_clean_mlp nol3_noisy_mlp gvo_noisy_gp gvo3_noisy_structured; do
   cp "runs/learn/$r/metrics.json" "results/noisy_online_g_v/learn_$r.json"
 done

@@ -31,12 +31,15 @@ CASES = {
     "learn": ["g_v=mlp", "h=mlp", *MLP, "learn.duration=0.05", "learn.eval_period=0.012"],
     # reach with both models learned in the run and learned online while acting (h and g_v:
     # their Adam states and replay buffers in the checkpoint)
-    # (the models from a short learn run first: pretrained=...)
+    # (the models from a short learn run first: pretrained=...); adapt the same
     "reach_online": ["duration=0.05", "goal.q=[0.1,-0.1]", "goal.n_random=1", "predictor=mlp", *MLP,
                      "online.sample_period=0.004", "online.update_period=0.01", "online.learn_g_v=true"],
+    "adapt_online": ["predictor=mlp", *MLP, "duration=0.05", "attach_at=0.02", "goal_period=0.02",
+                     "online.sample_period=0.004", "online.update_period=0.01", "online.recent_window=0.008",
+                     "online.learn_g_v=true"],
 }
 #: the step of the last ``time/step_ms`` point
-LAST_LOG = {"reach": 25, "perceive": 25, "adapt": 25, "learn": 24, "reach_online": 25}
+LAST_LOG = {"reach": 25, "perceive": 25, "adapt": 25, "learn": 24, "reach_online": 25, "adapt_online": 25}
 
 
 def _run(case, out, name, args):
@@ -58,7 +61,7 @@ def _tb_scalars(run_dir):
 def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp_path, monkeypatch, crash_after,
                                                                               experiment):
     args = CASES[experiment]
-    if experiment == "reach_online":
+    if experiment.endswith("_online"):
         assert _run("learn", tmp_path, "models", CASES["learn"]) == 0
         args = [*args, f"pretrained={tmp_path / 'learn' / 'models'}"]
     assert _run(experiment, tmp_path, "ref", args) == 0
@@ -74,7 +77,7 @@ def test_interrupted_between_checkpoints_resumes_the_same_tensorboard_stream(tmp
     assert _run(experiment, tmp_path, "crash", args) == 0
 
     a, b = _tb_scalars(tmp_path / experiment.split("_")[0] / "ref"), _tb_scalars(crashed)
-    if experiment == "reach_online":     # both models learned while acting
+    if experiment.endswith("_online"):     # both models learned while acting
         assert "learn/h/loss" in a and "learn/g_v/loss" in a
     assert sorted(a) == sorted(b)
     assert a["time/step_ms"][-1][0] == LAST_LOG[experiment]   # reach, adapt, perceive: by log_at_end

@@ -51,7 +51,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
     (g_v, h), learn_metrics = obtain_models(cfg, run, arm, camera)
     n, dt = arm.n_dof, cfg.sim.dt
-    online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd)
+    online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd, g_v=g_v)
     sim = build_sim(cfg.sim, arm, camera, (1,), cfg.seed)
     obs = sim.reset(q0=home_posture(arm, cfg.goal_margin_fraction))
     agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend,
@@ -77,6 +77,8 @@ def run_adapt(cfg, run_dir=None) -> dict:
         sim.set_state(ckpt["sim"])
         load_agent_state(agent, ckpt["agent"])
         h.load_state_dict(ckpt["h"])
+        if online.g_v is not None:
+            g_v.load_state_dict(ckpt["g_v"])
         online.load_state_dict(ckpt["online"])
         rec.load_state_dict(ckpt["rec"])
         errs.load_state_dict(ckpt["errs"])
@@ -138,9 +140,12 @@ def run_adapt(cfg, run_dir=None) -> dict:
         return sc
 
     def state():
-        return {"sim": sim.get_state(), "agent": agent_state(agent), "h": h.state_dict(),
-                "online": online.state_dict(), "rec": rec.state_dict(), "errs": errs.state_dict(), "st": st,
-                "obs": _obs_dict(obs), "torch_rng": torch.get_rng_state()}
+        out = {"sim": sim.get_state(), "agent": agent_state(agent), "h": h.state_dict(),
+               "online": online.state_dict(), "rec": rec.state_dict(), "errs": errs.state_dict(), "st": st,
+               "obs": _obs_dict(obs), "torch_rng": torch.get_rng_state()}
+        if online.g_v is not None:
+            out["g_v"] = g_v.state_dict()
+        return out
 
     k = loop.run(f"adapt {cfg.h.kind}", step=step, log=log, state=state)
 
@@ -163,6 +168,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
         "reach_success_after": sum(after) / len(after) if after else float("nan"),
         "goal_errors": [e for _, e in gr], "goal_times": [t for t, _ in gr],
         "changes_detected_at_s": list(online.changes), "online_qdd_target": online.qdd_target,
+        "learn_g_v_online": online.g_v is not None,
     }
     if learn_metrics is not None:
         metrics["learn_nmse_h"] = learn_metrics["nmse_h"]

@@ -502,12 +502,14 @@ class OnlineH:
 
 def make_online_h(h, online, dt: float, arm, noise_qd: float, g_v=None) -> OnlineH:
     """The :class:`OnlineH` of the ``online`` config (reach, adapt), readout mode switched on if
-    set; ``online.qdd_target=auto`` resolved from the velocity noise ``noise_qd``; ``g_v``: also
-    learned online (``online.learn_g_v``)."""
+    set; ``online.qdd_target=auto`` resolved from the velocity noise ``noise_qd``; ``g_v`` is
+    learned online too when ``online.learn_g_v`` is on and it is not the analytic model (then
+    ``out.g_v`` is it, else ``None``: what the caller checkpoints)."""
+    learn_g = g_v is not None and online.learn_g_v and getattr(g_v, "kind", None) != "analytic"
     out = OnlineH(h, dt, online.sample_period, online.update_period, arm.q_lower, arm.q_upper,
                   online.new_fraction, online.steps_per_update, make_change_detector(online),
                   resolve_qdd_target(online.qdd_target, noise_qd), online.qdd_window, online.lr,
-                  online.average_tau, g_v=g_v)
+                  online.average_tau, g_v=g_v if learn_g else None)
     enable_readout(h, online)
     return out
 

@@ -189,8 +189,7 @@ def run_reach(cfg, run_dir=None) -> dict:
 
     online = None
     if cfg.learn_online and cfg.h.kind != "analytic":
-        online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd,
-                               g_v=g_v if cfg.online.learn_g_v and cfg.g_v.kind != "analytic" else None)
+        online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd, g_v=g_v)
     total = max(1, round(cfg.duration / dt))
     rec = Recorder()
     # first time each arm entered the tolerance for good (reset when it leaves), -1 = not yet

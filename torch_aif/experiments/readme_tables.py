@@ -497,7 +497,7 @@ def block_noisy_online(res: Results) -> str:
 #: ``results/noisy_online_lr/`` (``results/noisy_online_lr/commands.sh`` makes each file)
 NOISY_LR_ROWS = [
     ("noisy sensors, `online.lr=null` (the learner's own rate, before)", "learn_nol_noisy_mlp", "nol_noisy_before"),
-    ("noisy sensors, `online.lr=1e-3` (now, default)", "learn_nol_noisy_mlp", "nol_noisy_now"),
+    ("noisy sensors, `online.lr=1e-3` (the default until `g_v` learned online)", "learn_nol_noisy_mlp", "nol_noisy_now"),
     ("noisy sensors, `online.lr=1e-3`, `agent.p_v=3e-4 agent.p_vd=2e-5`", "learn_nol_noisy_mlp",
      "nol_noisy_now_pv"),
     ("noisy sensors, `online.lr=5e-4`", "learn_nol_noisy_mlp", "nol_noisy_lr5e-4"),
@@ -506,20 +506,21 @@ NOISY_LR_ROWS = [
     ("noisy sensors, `online.lr=5e-4 agent.goal_ki=0` (no integral action)", "learn_nol_noisy_mlp",
      "nol_noisy_lr5e-4_ki0"),
     ("noise-free, `online.lr=null` (before)", "learn_nol_clean_mlp", "nol_clean_before"),
-    ("noise-free, `online.lr=1e-3` (now, default)", "learn_nol_clean_mlp", "nol_clean_now"),
+    ("noise-free, `online.lr=1e-3` (the default until `g_v` learned online)", "learn_nol_clean_mlp", "nol_clean_now"),
     ("3-DOF skew arm, noisy sensors, `online.lr=null` (before)", "learn_nol3_noisy_mlp", "nol3_noisy_before"),
-    ("3-DOF skew arm, noisy sensors, `online.lr=1e-3` (now, default)", "learn_nol3_noisy_mlp", "nol3_noisy_now"),
+    ("3-DOF skew arm, noisy sensors, `online.lr=1e-3` (the default until `g_v` learned online)",
+     "learn_nol3_noisy_mlp", "nol3_noisy_now"),
 ]
 
 
-def block_noisy_online_lr(res: Results) -> str:
-    """The MLP's rate while reaching (:data:`NOISY_LR_ROWS`): per row the held-out ``h`` nMSE of
-    the models it starts from, the joint goals within 0.01 rad per goal seed, and their sum."""
-    d = "noisy_online_lr"
-    seeds = sorted({int(m.group(1)) for rel in res.glob(f"{d}/reach_nol*_s*.json")
+def _goal_seed_table(res: Results, d: str, rows_spec, first_header: str) -> str:
+    """Rows ``(label, learn file stem, reach file stem)`` of ``results/<d>/``: per row the held-out
+    ``h`` nMSE of the models it starts from, the joint goals within 0.01 rad per goal seed (the
+    seeds of any ``reach_*_s<seed>.json`` there; ``-`` where a row has none), and their sum."""
+    seeds = sorted({int(m.group(1)) for rel in res.glob(f"{d}/reach_*_s*.json")
                     for m in [re.search(r"_s(\d+)\.json$", rel)] if m})
     rows = []
-    for label, learn, stem in NOISY_LR_ROWS:
+    for label, learn, stem in rows_spec:
         cells, k, n = [], 0, 0
         for s in seeds:
             rel = f"{d}/reach_{stem}_s{s}.json"
@@ -530,8 +531,47 @@ def block_noisy_online_lr(res: Results) -> str:
             k, n = k + r["n_success"], n + r["n_goals"]
             cells.append(goals(r, list_misses=0))
         rows.append([label, sig(res.json(f"{d}/{learn}.json")["nmse_h"])] + cells + [f"{k}/{n}"])
-    return markdown(["mlp (default arm unless named), `h` online while reaching", "held-out nMSE `h`"]
-                    + [f"goals, seed {s}" for s in seeds] + ["sum"], rows)
+    return markdown([first_header, "held-out nMSE `h`"] + [f"goals, seed {s}" for s in seeds] + ["sum"], rows)
+
+
+def block_noisy_online_lr(res: Results) -> str:
+    """The MLP's rate while reaching (:data:`NOISY_LR_ROWS`)."""
+    return _goal_seed_table(res, "noisy_online_lr", NOISY_LR_ROWS,
+                            "mlp (default arm unless named), `h` online while reaching")
+
+
+#: ``results/noisy_online_g_v/`` (``results/noisy_online_g_v/commands.sh`` makes each file)
+NOISY_G_V_ROWS = [
+    ("mlp, noisy sensors, `online.lr=1e-3`, `g_v` fixed (before)", "learn_nol_noisy_mlp", "gvo_base"),
+    ("mlp, noisy sensors, `online.lr=5e-4`, `g_v` online (now, default)", "learn_nol_noisy_mlp", "gvo_g5"),
+    ("mlp, noisy sensors, `online.lr=5e-4`, `g_v` online, `online.qdd_window=0.1`", "learn_nol_noisy_mlp",
+     "gvo_g5_w10"),
+    ("mlp, noisy sensors, `online.lr=1e-3`, `g_v` online", "learn_nol_noisy_mlp", "gvo_g1"),
+    ("mlp, noisy sensors, `online.lr=3e-4`, `g_v` online", "learn_nol_noisy_mlp", "gvo_g3"),
+    ("mlp, noisy sensors, `online.lr=5e-4`, `g_v` online, `agent.goal_i_band=0.05`", "learn_nol_noisy_mlp",
+     "gvo_g5_band05"),
+    ("mlp, noisy sensors, `online.lr=1e-3`, `g_v` fixed, `online.average_tau=1` (averaged weights)",
+     "learn_nol_noisy_mlp", "gvo_avg1"),
+    ("mlp, noisy sensors, `online.lr=1e-3`, `g_v` fixed, `online.average_tau=3`", "learn_nol_noisy_mlp",
+     "gvo_avg3"),
+    ("mlp, noise-free, `online.lr=1e-3`, `g_v` fixed (before)", "learn_nol_clean_mlp", "gvo_clean_base"),
+    ("mlp, noise-free, `online.lr=5e-4`, `g_v` online (now, default)", "learn_nol_clean_mlp", "gvo_clean_g5"),
+    ("gp, noisy sensors, `g_v` fixed (before)", "learn_gvo_noisy_gp", "gvo_gp_base"),
+    ("gp, noisy sensors, `g_v` online (now, default)", "learn_gvo_noisy_gp", "gvo_gp_g5"),
+    ("mlp, 3-DOF skew arm, noisy sensors, `online.lr=1e-3`, `g_v` fixed (before)", "learn_nol3_noisy_mlp",
+     "gvo3_base"),
+    ("mlp, 3-DOF skew arm, noisy sensors, `online.lr=5e-4`, `g_v` online (now, default)", "learn_nol3_noisy_mlp",
+     "gvo3_g5"),
+    ("`g_v=projective h=inertial`, 3-DOF skew arm, noisy sensors, `g_v` fixed (before)",
+     "learn_gvo3_noisy_structured", "gvo3_structured_base"),
+    ("`g_v=projective h=inertial`, 3-DOF skew arm, noisy sensors, `g_v` online (now, default)",
+     "learn_gvo3_noisy_structured", "gvo3_structured_g5"),
+]
+
+
+def block_noisy_online_g_v(res: Results) -> str:
+    """``g_v`` learned online while reaching, and the MLP's averaged weights (:data:`NOISY_G_V_ROWS`)."""
+    return _goal_seed_table(res, "noisy_online_g_v", NOISY_G_V_ROWS, "models, `h` online while reaching")
 
 
 #: rows of the glitch table: (run, file under results/robust/)
@@ -768,6 +808,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_limits": block_any_robot_limits,
     "noisy_online": block_noisy_online,
     "noisy_online_lr": block_noisy_online_lr,
+    "noisy_online_g_v": block_noisy_online_g_v,
     "noisy": block_noisy,
     "robust": block_robust,
     "adapt_robust": block_adapt_robust,

@@ -622,8 +622,8 @@ class OnlineLearning:
     # mlp only: the served weights are a running average of the trained ones with this time
     # constant (s; MLPPredictor.average = exp(-update_period / average_tau)); 0 = off
     average_tau: float = 0.0
-    # reach: g_v keeps learning too, from the sensed (q, v) pairs of the same stream, with the
-    # same knobs (new_fraction, steps_per_update, lr)
+    # g_v keeps learning too, from the sensed (q, v) pairs of the same stream, with the same knobs
+    # (new_fraction, steps_per_update, lr); reach's default is on (configs/reach.yaml)
     learn_g_v: bool = False
     # mlp only: > 0 switches h to readout adaptation (MLPPredictor.enable_readout_adaptation):
     # hidden layers frozen, the last layer refit by ridge regression on the newest
