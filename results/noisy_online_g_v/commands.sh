@@ -40,6 +40,12 @@ jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp seed=0 $OLD name=g
 jobs+=("progress=false $R pretrained=runs/learn/nol_clean_mlp seed=0 $G5 name=gvo_clean_g5_s0")
 jobs+=("$A3 $N agent=noisy $R pretrained=runs/learn/nol3_noisy_mlp seed=0 $OLD name=gvo3_base_s0")
 jobs+=("$A3 $N agent=noisy $R pretrained=runs/learn/nol3_noisy_mlp seed=0 $G5 name=gvo3_g5_s0")
+# + 0.1 % glitches in every modality (results/robust/), the default: the samples g_v learns from
+# online carry the glitched detections too (each learner's outlier gate is what stops them)
+for s in 0 1 2; do
+  jobs+=("$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s $G5 sim.noise.glitch_rate=0.001 name=gvo_g5_glitch_s$s")
+  jobs+=("$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s online.lr=5e-4 online.learn_g_v=false sim.noise.glitch_rate=0.001 name=gvo_g5fix_glitch_s$s")
+done
 # other learners, the same two settings: the GP (default arm, seeds 0-2) and the learners that
 # know the kinematics (g_v=projective h=inertial) on the 3-DOF arm, seed 0
 for s in 0 1 2; do

@@ -544,6 +544,9 @@ def block_noisy_online_lr(res: Results) -> str:
 NOISY_G_V_ROWS = [
     ("mlp, noisy sensors, `online.lr=1e-3`, `g_v` fixed (before)", "learn_nol_noisy_mlp", "gvo_base"),
     ("mlp, noisy sensors, `online.lr=5e-4`, `g_v` online (now, default)", "learn_nol_noisy_mlp", "gvo_g5"),
+    ("mlp, noisy sensors + 0.1 % glitches in every modality, `online.lr=5e-4`, `g_v` online (default)",
+     "learn_nol_noisy_mlp", "gvo_g5_glitch"),
+    ("mlp, noisy sensors + 0.1 % glitches, `online.lr=5e-4`, `g_v` fixed", "learn_nol_noisy_mlp", "gvo_g5fix_glitch"),
     ("mlp, noisy sensors, `online.lr=5e-4`, `g_v` online, `online.qdd_window=0.1`", "learn_nol_noisy_mlp",
      "gvo_g5_w10"),
     ("mlp, noisy sensors, `online.lr=1e-3`, `g_v` online", "learn_nol_noisy_mlp", "gvo_g1"),
@@ -655,6 +658,9 @@ ADAPT_ROBUST_ROWS = [
 ADAPT_NOISY_ROWS = [
     ("mlp, noisy sensors, smoothed online targets", "noisy_online/default/adapt_noisy_mlp_sm"),
     ("mlp, noisy sensors, central-difference online targets", "noisy_online/default/adapt_noisy_mlp_fd"),
+    ("mlp learned at this release (`results/noisy_online_g_v/`), smoothed targets, `g_v` fixed (adapt's default)",
+     "noisy_online_g_v/adapt_gvo_adapt_base"),
+    ("the same, `g_v` learned online too (`online.learn_g_v=true`)", "noisy_online_g_v/adapt_gvo_adapt_g"),
 ]
 
 
