@@ -414,15 +414,14 @@ class OnlineH:
             raise ValueError(f"OnlineH: qdd_target must be one of {ONLINE_QDD_TARGETS}, got {qdd_target!r}")
         self.h, self.dt = h, dt
         self.g_v = g_v
-        if g_v is not None:
-            set_learner_knobs(g_v, new_fraction=new_fraction, steps_per_update=steps_per_update, lr=lr,
-                              lr_min=None if lr is None or not hasattr(g_v, "lr_min") else min(g_v.lr_min, lr))
+        for model in (h, g_v):
+            if model is not None:
+                set_learner_knobs(model, new_fraction=new_fraction, steps_per_update=steps_per_update, lr=lr,
+                                  lr_min=None if lr is None or not hasattr(model, "lr_min") else min(model.lr_min, lr))
+        set_learner_knobs(h, average=math.exp(-update_period / average_tau) if average_tau > 0 else None)
         self.qdd_target = qdd_target
         self.smoother = (WindowedAcceleration(dt, qdd_window, q_lower, q_upper)
                          if qdd_target == "smoothed" else None)
-        set_learner_knobs(h, new_fraction=new_fraction, steps_per_update=steps_per_update, lr=lr,
-                          lr_min=None if lr is None or not hasattr(h, "lr_min") else min(h.lr_min, lr),
-                          average=math.exp(-update_period / average_tau) if average_tau > 0 else None)
         self.every_sample = max(1, round(sample_period / dt))
         self.every_update = max(self.every_sample, round(update_period / dt))
         self.q_lower, self.q_upper = q_lower, q_upper
