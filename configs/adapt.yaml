@@ -25,6 +25,9 @@ online:
   recent_window: 2.0
   new_fraction: 0.75    # while acting: 3/4 of each mini-batch from the newest samples
   steps_per_update: 20
+  learn_g_v: true       # g_v learns online too (as in reach): noisy sensors, mlp, seed 0: goals after the
+                        # payload 6/8 -> 8/8, the same detection and recovery; noise-free mlp and gp, seed 0:
+                        # the same (results/noisy_online_g_v/)
   change_factor: 10.0   # a jump of the prequential h error > 10x its baseline = the body changed:
                         # h forgets its stored samples (mlp: replay buffer); 0 = off
 agent:

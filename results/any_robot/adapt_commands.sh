@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 for p in mlp gp; do
-  python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf predictor=$p progress=false figures=false \
+  python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf predictor=$p progress=false figures=false online.learn_g_v=false \
     name=s14_arm3dof_$p &
 done
 wait

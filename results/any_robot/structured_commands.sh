@@ -28,14 +28,14 @@ cp runs/perceive/s9_ur5_analytic/metrics.json results/any_robot/ur5/perceive_ana
 cp runs/perceive/s9_ur5_analytic_fine/metrics.json results/any_robot/ur5/perceive_analytic_1p2s.json
 # Adaptation on a second arm (0.5 kg payload at 5 s) with the structured learners
 python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial progress=false \
-  figures=false name=s9_arm3dof_adapt_structured
+  figures=false online.learn_g_v=false name=s9_arm3dof_adapt_structured
 cp runs/adapt/s9_arm3dof_adapt_structured/metrics.json results/any_robot/arm3dof/adapt_structured.json
 # ... with the change prior (h.options.prior_rows=100, opt-in) and the trust region, and with
 # prior_rows=0 (the default), 12.5 s each (session 10; the run above predates both)
 python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial duration=12.5 \
-  h.options.prior_rows=100 progress=false name=s10_arm3dof_adapt_prior100
+  h.options.prior_rows=100 progress=false online.learn_g_v=false name=s10_arm3dof_adapt_prior100
 python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf g_v=projective h=inertial duration=12.5 \
-  h.options.prior_rows=0 progress=false name=s10_arm3dof_adapt_prior0
+  h.options.prior_rows=0 progress=false online.learn_g_v=false name=s10_arm3dof_adapt_prior0
 cp runs/adapt/s10_arm3dof_adapt_prior100/metrics.json results/any_robot/arm3dof/adapt_structured_prior100_12s.json
 cp runs/adapt/s10_arm3dof_adapt_prior0/metrics.json results/any_robot/arm3dof/adapt_structured_prior0_12s.json
 python train/readme_tables.py

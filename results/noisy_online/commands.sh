@@ -23,8 +23,8 @@ python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm lea
 python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm online.qdd_target=finite_difference name=noisy_mlp_sm_fd
 python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed name=noisy_mlp_sm
 python train/reach.py predictor=mlp $N $R pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed duration=10 name=noisy_mlp_sm_long10
-python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed name=noisy_mlp_sm
-python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 pretrained=runs/learn/noisy_mlp_sm online.qdd_target=finite_difference name=noisy_mlp_fd
+python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 online.learn_g_v=false pretrained=runs/learn/noisy_mlp_sm online.qdd_target=smoothed name=noisy_mlp_sm
+python train/adapt.py predictor=mlp $N agent=noisy agent.goal_ki=0 online.learn_g_v=false pretrained=runs/learn/noisy_mlp_sm online.qdd_target=finite_difference name=noisy_mlp_fd
 # the default agent: integral action of the joint goal (agent.goal_ki=1, band 0.15 rad)
 R="agent=noisy goal.n_random=10 figures=false online.lr=null online.learn_g_v=false"
 python train/reach.py predictor=gp $N $R pretrained=runs/learn/noisy_gp_sm name=noisy_gp_sm_ki

@@ -61,7 +61,11 @@ printf '%s\n' "${jobs[@]}" | xargs -P "$JOBS" -I{} sh -c 'python train/reach.py 
 ajobs=("online.learn_g_v=false name=gvo_adapt_base" "online.learn_g_v=true name=gvo_adapt_g")
 printf '%s\n' "${ajobs[@]}" | xargs -P "$JOBS" -I{} sh -c \
   "python train/adapt.py predictor=mlp $N agent=noisy pretrained=runs/learn/nol_noisy_mlp {} > /dev/null"
-for n in gvo_adapt_base gvo_adapt_g; do
+# noise-free, models learned in the run, seed 0, g_v learned online (now adapt's default too): against
+# the seed-0 jobs of results/sweep/adapt_seeds/ (g_v fixed)
+printf '%s\n' "predictor=mlp seed=0 name=gvo_adapt_clean_mlp_g" "predictor=gp seed=0 name=gvo_adapt_clean_gp_g" | \
+  xargs -P "$JOBS" -I{} sh -c 'python train/adapt.py {} figures=false progress=false online.learn_g_v=true > /dev/null'
+for n in gvo_adapt_base gvo_adapt_g gvo_adapt_clean_mlp_g gvo_adapt_clean_gp_g; do
   cp "runs/adapt/$n/metrics.json" "results/noisy_online_g_v/adapt_$n.json"
 done
 for r in nol_noisy_mlp nol_clean_mlp nol3_noisy_mlp gvo_noisy_gp gvo3_noisy_structured; do

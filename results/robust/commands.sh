@@ -25,9 +25,9 @@ done
 # adaptation with and without the outlier gate (noise-free, mlp, 0.5 kg at 5 s; configs/adapt.yaml
 # sets agent.goal_ki=0), and the run with the goal's integral action on (agent.goal_ki=1)
 python train/learn.py predictor=mlp progress=false name=robust_mlp
-python train/adapt.py predictor=mlp progress=false pretrained=runs/learn/robust_mlp name=robust_adapt_gate
-python train/adapt.py predictor=mlp progress=false pretrained=runs/learn/robust_mlp +h.gate.enabled=false name=robust_adapt_nogate
-python train/adapt.py predictor=mlp progress=false pretrained=runs/learn/robust_mlp agent.goal_ki=1.0 name=robust_adapt_ki1
+python train/adapt.py predictor=mlp progress=false online.learn_g_v=false pretrained=runs/learn/robust_mlp name=robust_adapt_gate
+python train/adapt.py predictor=mlp progress=false online.learn_g_v=false pretrained=runs/learn/robust_mlp +h.gate.enabled=false name=robust_adapt_nogate
+python train/adapt.py predictor=mlp progress=false online.learn_g_v=false pretrained=runs/learn/robust_mlp agent.goal_ki=1.0 name=robust_adapt_ki1
 cp runs/adapt/robust_adapt_gate/metrics.json results/robust/default/adapt_mlp_gate.json
 cp runs/adapt/robust_adapt_nogate/metrics.json results/robust/default/adapt_mlp_nogate.json
 cp runs/adapt/robust_adapt_ki1/metrics.json results/robust/default/adapt_mlp_gate_goal_ki1.json

@@ -19,7 +19,7 @@ for j in "$src"/predictor=*; do
 done
 cp "$src/sweep.log" "$out/sweep.log"
 
-python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false name=s13_adapt3
+python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false online.learn_g_v=false name=s13_adapt3
 src=runs/adapt/s13_adapt3 out=results/sweep/adapt_seeds
 for j in "$src"/predictor=*; do
   [ -f "$j/metrics.json" ] || continue

@@ -69,8 +69,8 @@ def test_without_g_v_h_learns_the_same_and_g_v_is_untouched():
     assert not any(k.startswith("learn/g_v/") for k in online.last_stats)
 
 
-def test_reach_learns_g_v_online_by_default_adapt_and_paper_do_not():
+def test_reach_and_adapt_learn_g_v_online_by_default_paper_does_not():
     assert compose("reach", []).online.learn_g_v is True
     assert compose("reach", ["online.learn_g_v=false"]).online.learn_g_v is False
-    assert compose("adapt", []).online.learn_g_v is False
+    assert compose("adapt", []).online.learn_g_v is True
     assert compose("paper", []).online.learn_g_v is False

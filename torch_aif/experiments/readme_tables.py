@@ -658,9 +658,15 @@ ADAPT_ROBUST_ROWS = [
 ADAPT_NOISY_ROWS = [
     ("mlp, noisy sensors, smoothed online targets", "noisy_online/default/adapt_noisy_mlp_sm"),
     ("mlp, noisy sensors, central-difference online targets", "noisy_online/default/adapt_noisy_mlp_fd"),
-    ("mlp learned at this release (`results/noisy_online_g_v/`), smoothed targets, `g_v` fixed (adapt's default)",
+    ("mlp learned at this release (`results/noisy_online_g_v/`), smoothed targets, `g_v` fixed (before)",
      "noisy_online_g_v/adapt_gvo_adapt_base"),
-    ("the same, `g_v` learned online too (`online.learn_g_v=true`)", "noisy_online_g_v/adapt_gvo_adapt_g"),
+    ("the same, `g_v` learned online too (`online.learn_g_v`, now adapt's default)", "noisy_online_g_v/adapt_gvo_adapt_g"),
+    ("noise-free, mlp learned in the run, seed 0, `g_v` fixed (before; `results/sweep/adapt_seeds/`)",
+     "sweep/adapt_seeds/predictor=mlp,seed=0/metrics"),
+    ("noise-free, mlp learned in the run, seed 0, `g_v` learned online (now)", "noisy_online_g_v/adapt_gvo_adapt_clean_mlp_g"),
+    ("noise-free, gp learned in the run, seed 0, `g_v` fixed (before; `results/sweep/adapt_seeds/`)",
+     "sweep/adapt_seeds/predictor=gp,seed=0/metrics"),
+    ("noise-free, gp learned in the run, seed 0, `g_v` learned online (now)", "noisy_online_g_v/adapt_gvo_adapt_clean_gp_g"),
 ]
 
 
