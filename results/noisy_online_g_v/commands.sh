@@ -57,6 +57,12 @@ P="$S3 $N agent=noisy goal.n_random=10 figures=false pretrained=runs/learn/gvo3_
 jobs+=("$P $OLD name=gvo3_structured_base_s0")
 jobs+=("$P $G5 name=gvo3_structured_g5_s0")
 printf '%s\n' "${jobs[@]}" | xargs -P "$JOBS" -I{} sh -c 'python train/reach.py {} > /dev/null'
+# the Panda (home + 20 goals, the structured learners learned in the run under the noise), g_v
+# online; with g_v fixed it is results/any_robot/panda/reach_noisy_structured.json (noisy_commands.sh)
+python train/reach.py robot=panda sim=noisy agent=noisy goal.n_random=20 figures=false progress=false \
+  online.learn_g_v=true g_v=projective h=inertial name=gvo_panda_noisy_structured_g > /dev/null
+cp runs/reach/gvo_panda_noisy_structured_g/metrics.json results/noisy_online_g_v/reach_gvo_panda_structured_g_s0.json
+cp runs/reach/gvo_panda_noisy_structured_g/learn/metrics.json results/noisy_online_g_v/learn_gvo_panda_structured.json
 # adapt (0.5 kg at 5 s) with the same noisy MLP: g_v fixed (adapt's default) and learned online
 ajobs=("online.learn_g_v=false name=gvo_adapt_base" "online.learn_g_v=true name=gvo_adapt_g")
 printf '%s\n' "${ajobs[@]}" | xargs -P "$JOBS" -I{} sh -c \

@@ -569,6 +569,8 @@ NOISY_G_V_ROWS = [
      "learn_gvo3_noisy_structured", "gvo3_structured_base"),
     ("`g_v=projective h=inertial`, 3-DOF skew arm, noisy sensors, `g_v` online (now, default)",
      "learn_gvo3_noisy_structured", "gvo3_structured_g5"),
+    ("`g_v=projective h=inertial`, Panda, noisy sensors, home + 20 goals, `g_v` online (with it fixed: 16/21, "
+     "`results/any_robot/panda/reach_noisy_structured.json`)", "learn_gvo_panda_structured", "gvo_panda_structured_g"),
 ]
 
 
