@@ -6,7 +6,8 @@
 # paper: the protocol for seeds 0-4 with the mlp, the gp and lwpr; ~6-15 min per mlp/gp job and
 # ~40 min per lwpr job on a shared 2-core machine (the mlp and gp jobs ran first, as
 # predictor=mlp,gp; lwpr was added to the same sweep a session later: the log shows them skipped).
-# adapt: a 0.5 kg payload at 5 s of 25 s, models learned in each job, seeds 0-2, mlp and gp.
+# adapt: a 0.5 kg payload at 5 s of 25 s, models learned in each job, seeds 0-2, mlp and gp; once
+# with g_v fixed (the default when it ran: online.learn_g_v=false), once at today's default.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 python train/paper.py -m predictor=mlp,gp,lwpr seed=0,1,2,3,4 figures=false progress=false name=s12_paper5
@@ -29,3 +30,14 @@ for j in "$src"/predictor=*; do
 done
 cp "$src/sweep.log" "$out/sweep.log"
 python train/readme_tables.py
+
+# adapt again at its default since g_v learns online too (online.learn_g_v, results/noisy_online_g_v/)
+python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false name=s15_adapt3_g
+src=runs/adapt/s15_adapt3_g out=results/sweep/adapt_seeds_g_v
+for j in "$src"/predictor=*; do
+  [ -f "$j/metrics.json" ] || continue
+  d="$out/$(basename "$j")"
+  mkdir -p "$d"
+  cp "$j/metrics.json" "$j/config.yaml" "$d/"
+done
+cp "$src/sweep.log" "$out/sweep.log"

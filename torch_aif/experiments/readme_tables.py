@@ -250,16 +250,26 @@ def _columns_table(cols: list[tuple[str, list[str]]], names: list[str]) -> str:
 
 
 def block_adapt_seeds(res: Results) -> str:
+    """Adaptation over seeds with ``g_v`` fixed (``results/sweep/adapt_seeds/``; :func:`_adapt_seeds_table`)."""
+    return _adapt_seeds_table(res, "sweep/adapt_seeds")
+
+
+def block_adapt_seeds_g_v(res: Results) -> str:
+    """The same sweep at adapt's default since ``g_v`` learns online (``results/sweep/adapt_seeds_g_v/``)."""
+    return _adapt_seeds_table(res, "sweep/adapt_seeds_g_v")
+
+
+def _adapt_seeds_table(res: Results, d: str) -> str:
     """Adaptation over seeds (``python train/adapt.py -m predictor=mlp,gp seed=0,1,2``, models
-    learned in each job, kept as ``results/sweep/adapt_seeds/predictor=<kind>,seed=<s>/metrics.json``):
+    learned in each job, kept as ``results/<d>/predictor=<kind>,seed=<s>/metrics.json``):
     per predictor the runs whose prequential ``h`` error came back within ``recovery_factor`` of
     its pre-payload level, the recovery time (mean over those), the error levels (mean [95 %
     interval] over seeds), the change detector's first detection, and the joint goals reached
     before / after the payload summed over seeds. (No wall-time row: two of the committed jobs were
     paused for 28 min while they ran, and their ``wall_time_s`` includes it.)"""
     cols = []
-    for kind, runs in _seed_jobs(res, "sweep/adapt_seeds"):
-        p = [res.json(f"{d}/metrics.json") for _, d in runs]
+    for kind, runs in _seed_jobs(res, d):
+        p = [res.json(f"{j}/metrics.json") for _, j in runs]
         rec = [x["recovery_time_s"] for x in p if x["recovery_time_s"] is not None]
         first = [x["changes_detected_at_s"][0] for x in p if x["changes_detected_at_s"]]
 
@@ -813,6 +823,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "paper_head": block_paper_head,
     "paper_seeds": block_paper_seeds,
     "adapt_seeds": block_adapt_seeds,
+    "adapt_seeds_g_v": block_adapt_seeds_g_v,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
