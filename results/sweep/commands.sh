@@ -20,24 +20,20 @@ for j in "$src"/predictor=*; do
 done
 cp "$src/sweep.log" "$out/sweep.log"
 
+keep_adapt() {  # keep_adapt <sweep name> <results folder>: each job's metrics.json, config.yaml, the log
+  local src="runs/adapt/$1" out="results/sweep/$2" j d
+  for j in "$src"/predictor=*; do
+    [ -f "$j/metrics.json" ] || continue
+    d="$out/$(basename "$j")"
+    mkdir -p "$d"
+    cp "$j/metrics.json" "$j/config.yaml" "$d/"
+  done
+  cp "$src/sweep.log" "$out/sweep.log"
+}
 python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false online.learn_g_v=false name=s13_adapt3
-src=runs/adapt/s13_adapt3 out=results/sweep/adapt_seeds
-for j in "$src"/predictor=*; do
-  [ -f "$j/metrics.json" ] || continue
-  d="$out/$(basename "$j")"
-  mkdir -p "$d"
-  cp "$j/metrics.json" "$j/config.yaml" "$d/"
-done
-cp "$src/sweep.log" "$out/sweep.log"
-python train/readme_tables.py
+keep_adapt s13_adapt3 adapt_seeds
 
 # adapt again at its default since g_v learns online too (online.learn_g_v, results/noisy_online_g_v/)
 python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false name=s15_adapt3_g
-src=runs/adapt/s15_adapt3_g out=results/sweep/adapt_seeds_g_v
-for j in "$src"/predictor=*; do
-  [ -f "$j/metrics.json" ] || continue
-  d="$out/$(basename "$j")"
-  mkdir -p "$d"
-  cp "$j/metrics.json" "$j/config.yaml" "$d/"
-done
-cp "$src/sweep.log" "$out/sweep.log"
+keep_adapt s15_adapt3_g adapt_seeds_g_v
+python train/readme_tables.py
