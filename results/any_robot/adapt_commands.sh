@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates results/any_robot/arm3dof/adapt_{mlp,gp}.json (issue 10: adaptation on a second
+# Regenerates results/any_robot/arm3dof/adapt_{mlp,gp}{,_g_v_online}.json (issue 10: adaptation on a second
 # arm). The 3-DOF skew arm of tests/assets (unseen by every default), adapt's default config:
 # models learned in the run (32 arms x 5 s), then 25 s of reaching with a 0.5 kg payload at 5 s,
 # h learned online. The structured row of the same table comes from structured_commands.sh.
@@ -12,4 +12,13 @@ done
 wait
 for p in mlp gp; do
   cp "runs/adapt/s14_arm3dof_$p/metrics.json" "results/any_robot/arm3dof/adapt_$p.json"
+done
+# the same at adapt's default since g_v learns online too (online.learn_g_v)
+for p in mlp gp; do
+  python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf predictor=$p progress=false figures=false \
+    name=s15_arm3dof_${p}_g &
+done
+wait
+for p in mlp gp; do
+  cp "runs/adapt/s15_arm3dof_${p}_g/metrics.json" "results/any_robot/arm3dof/adapt_${p}_g_v_online.json"
 done

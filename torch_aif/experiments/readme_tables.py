@@ -715,8 +715,11 @@ def block_adapt_robust(res: Results) -> str:
 
 #: adaptation on a second arm, the 3-DOF skew arm (``results/any_robot/adapt_commands.sh``)
 ADAPT_ARM3DOF_ROWS = [
-    ("mlp, models learned in the run (default config)", "any_robot/arm3dof/adapt_mlp"),
-    ("gp, models learned in the run (default config)", "any_robot/arm3dof/adapt_gp"),
+    ("mlp, models learned in the run (the default config then: `g_v` fixed)", "any_robot/arm3dof/adapt_mlp"),
+    ("gp, models learned in the run (the default config then: `g_v` fixed)", "any_robot/arm3dof/adapt_gp"),
+    ("mlp, the same, `g_v` learned online too (adapt's default since `results/noisy_online_g_v/`)",
+     "any_robot/arm3dof/adapt_mlp_g_v_online"),
+    ("gp, the same, `g_v` learned online too", "any_robot/arm3dof/adapt_gp_g_v_online"),
     ("`g_v=projective h=inertial` (before the trust region)", "any_robot/arm3dof/adapt_structured"),
 ]
 
