@@ -459,10 +459,10 @@ class OnlineH:
             xg, yg = self.st.pending["xg"], self.st.pending["yg"]
             self.st.pending["xh"], self.st.pending["yh"] = [], []
             self.st.pending["xg"], self.st.pending["yg"] = [], []
+            stats = {}                        # this update's numbers only (nothing carried over)
             if self.g_v is not None and xg and sum(x.shape[0] for x in xg):
                 sg = self.g_v.update(torch.cat(xg), torch.cat(yg))
-                self.last_stats.update({f"learn/g_v/{k}": float(v) for k, v in sg.items()
-                                        if isinstance(v, (int, float))})
+                stats.update({f"learn/g_v/{k}": float(v) for k, v in sg.items() if isinstance(v, (int, float))})
             if xs and sum(x.shape[0] for x in xs):
                 X, Y = torch.cat(xs), torch.cat(ys)
                 if before_update is not None:
@@ -474,12 +474,13 @@ class OnlineH:
                     changed = True
                 t0 = time.perf_counter()
                 s = self.h.update(X, Y)
-                self.last_stats = {**{k: v for k, v in self.last_stats.items() if k.startswith("learn/g_v/")},
-                                   **{f"learn/h/{k}": float(v) for k, v in s.items() if isinstance(v, (int, float))}}
-                self.last_stats["learn/h/update_ms"] = 1e3 * (time.perf_counter() - t0)
+                stats.update({f"learn/h/{k}": float(v) for k, v in s.items() if isinstance(v, (int, float))})
+                stats["learn/h/update_ms"] = 1e3 * (time.perf_counter() - t0)
                 if self.change is not None:
-                    self.last_stats["learn/h/change_detected"] = float(changed)
+                    stats["learn/h/change_detected"] = float(changed)
                 out = (X, Y)
+            if stats:
+                self.last_stats = stats
         return out
 
     def state_dict(self) -> dict:
