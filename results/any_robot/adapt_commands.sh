@@ -22,3 +22,7 @@ wait
 for p in mlp gp; do
   cp "runs/adapt/s15_arm3dof_${p}_g/metrics.json" "results/any_robot/arm3dof/adapt_${p}_g_v_online.json"
 done
+# the GP row's recent h error over time (its trajectory.npz), for the README's reading of its spike
+python -c "import json, numpy as np; z = np.load('runs/adapt/s15_arm3dof_gp_g/trajectory.npz'); \
+json.dump({'t': [round(float(x), 4) for x in z['t_h_err']], 'h_err': [float(x) for x in z['h_err']]}, \
+open('results/any_robot/arm3dof/adapt_gp_g_v_online_h_err.json', 'w'))"

@@ -42,9 +42,20 @@ jobs+=("$A3 $N agent=noisy $R pretrained=runs/learn/nol3_noisy_mlp seed=0 $OLD n
 jobs+=("$A3 $N agent=noisy $R pretrained=runs/learn/nol3_noisy_mlp seed=0 $G5 name=gvo3_g5_s0")
 # + 0.1 % glitches in every modality (results/robust/), the default: the samples g_v learns from
 # online carry the glitched detections too (each learner's outlier gate is what stops them)
+# (seeds 3-5 of the glitch row, and its control, were run in session 16). The control draws the
+# same random numbers as the glitch row (glitch_rate=0.001) but multiplies by glitch_scale=1: the
+# same noise sequence without the glitches, so the difference between the two rows is the glitches'
+# own (a glitch_rate > 0 draws extra numbers, so the no-glitch row above sees another noise sequence)
+# online.qdd_glitch=drop was the default until then (a smoothed window holding a glitch is
+# dropped); the last row is the default since (the glitching reading replaced by the window's median)
+for s in 0 1 2 3 4 5; do
+  P="$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s $G5 sim.noise.glitch_rate=0.001"
+  jobs+=("$P online.qdd_glitch=drop name=gvo_g5_glitch_s$s")
+  jobs+=("$P online.qdd_glitch=drop sim.noise.glitch_scale=1.0 name=gvo_g5_glitch1_s$s")
+  jobs+=("$P online.qdd_glitch=replace name=gvo_g5_glitchrep_s$s")
+done
 for s in 0 1 2; do
-  jobs+=("$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s $G5 sim.noise.glitch_rate=0.001 name=gvo_g5_glitch_s$s")
-  jobs+=("$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s online.lr=5e-4 online.learn_g_v=false sim.noise.glitch_rate=0.001 name=gvo_g5fix_glitch_s$s")
+  jobs+=("$N agent=noisy $R pretrained=runs/learn/nol_noisy_mlp seed=$s online.lr=5e-4 online.learn_g_v=false sim.noise.glitch_rate=0.001 online.qdd_glitch=drop name=gvo_g5fix_glitch_s$s")
 done
 # other learners, the same two settings: the GP (default arm, seeds 0-2) and the learners that
 # know the kinematics (g_v=projective h=inertial) on the 3-DOF arm, seed 0

@@ -8,7 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 N="sim=noisy progress=false"
 L="learn.duration=5 learn.eval_period=1.0 learn.heldout_duration=3.0"
-G="sim.noise.glitch_rate=0.001"
+G="sim.noise.glitch_rate=0.001 online.qdd_glitch=drop"   # drop: the default until session 16 (replace since)
+GR="sim.noise.glitch_rate=0.001 online.qdd_glitch=replace"
 for robot in default arm3dof; do
   if [ "$robot" = default ]; then RO=""; else RO="robot.urdf=tests/assets/arm3dof_skew.urdf"; fi
   python train/learn.py predictor=gp $N $L $RO name=robust_${robot}_gp
@@ -28,6 +29,10 @@ python train/learn.py predictor=mlp progress=false name=robust_mlp
 python train/adapt.py predictor=mlp progress=false online.learn_g_v=false pretrained=runs/learn/robust_mlp name=robust_adapt_gate
 python train/adapt.py predictor=mlp progress=false online.learn_g_v=false pretrained=runs/learn/robust_mlp +h.gate.enabled=false name=robust_adapt_nogate
 python train/adapt.py predictor=mlp progress=false online.learn_g_v=false pretrained=runs/learn/robust_mlp agent.goal_ki=1.0 name=robust_adapt_ki1
+# the default arm's GP again with the glitching readings replaced in the smoothed windows (session 16)
+python train/reach.py predictor=gp $N agent=noisy goal.n_random=10 figures=false online.learn_g_v=false \
+  pretrained=runs/learn/robust_default_gp $GR name=robust_default_glitch_rep
+cp runs/reach/robust_default_glitch_rep/metrics.json results/robust/default/robust_default_glitch_rep.json
 cp runs/adapt/robust_adapt_gate/metrics.json results/robust/default/adapt_mlp_gate.json
 cp runs/adapt/robust_adapt_nogate/metrics.json results/robust/default/adapt_mlp_nogate.json
 cp runs/adapt/robust_adapt_ki1/metrics.json results/robust/default/adapt_mlp_gate_goal_ki1.json
@@ -38,6 +43,8 @@ python train/learn.py $S $N $L name=robust_arm3dof_structured
 R="$S $N agent=noisy goal.n_random=10 figures=false online.learn_g_v=false pretrained=runs/learn/robust_arm3dof_structured"
 python train/reach.py $R name=robust_arm3dof_structured_noisy
 python train/reach.py $R $G name=robust_arm3dof_structured_glitch
-for r in learn/robust_arm3dof_structured reach/robust_arm3dof_structured_noisy reach/robust_arm3dof_structured_glitch; do
+python train/reach.py $R $GR name=robust_arm3dof_structured_glitch_rep
+for r in learn/robust_arm3dof_structured reach/robust_arm3dof_structured_noisy reach/robust_arm3dof_structured_glitch \
+         reach/robust_arm3dof_structured_glitch_rep; do
   cp "runs/$r/metrics.json" "results/robust/arm3dof/$(basename "$r").json"
 done

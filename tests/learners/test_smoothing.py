@@ -145,3 +145,41 @@ def test_a_glitch_drops_the_windows_that_hold_it_and_nothing_else():
             torch.testing.assert_close(b[1], a[1], rtol=0, atol=0)
     with pytest.raises(ValueError, match="hampel"):
         WindowedAcceleration(dt, 0.05, hampel=-1.0)
+
+
+def test_replace_mode_keeps_every_sample_and_removes_the_glitch():
+    """``glitch="replace"``: the same noisy ramps and glitch as above; no sample is dropped, every
+    sample whose window does not hold the glitch is bit-identical to the clean stream's, and those
+    that hold it stay within the target's noise of the clean ones (the reading replaced by the
+    window's median, not the x1e3 value)."""
+    g = torch.Generator().manual_seed(0)
+    dt, T = 1e-3, 200
+    t = torch.arange(T, dtype=torch.float64)[:, None, None] * dt
+    qd = 0.5 + 3.0 * t + 0.05 * torch.randn(T, 4, 2, generator=g, dtype=torch.float64)
+    q = 0.2 + 0.5 * t + 1.5 * t ** 2 + 0.01 * torch.randn(T, 4, 2, generator=g, dtype=torch.float64)
+    tau = torch.ones(T, 4, 2, dtype=torch.float64)
+    glitchy = qd.clone()
+    glitchy[30, 2, 1] *= 1e3
+    out = {}
+    for name, v in (("clean", qd), ("glitch", glitchy)):
+        s = WindowedAcceleration(dt, 0.05, glitch="replace")
+        out[name] = ([s.push(q[k], v[k], tau[k]) or s.sample() for k in range(T)], s)
+    clean, glitch = out["clean"][0], out["glitch"][0]
+    N = out["clean"][1].N
+    assert out["clean"][1].n_glitch_replaced == 0
+    assert out["glitch"][1].n_glitch_replaced == 30 + N - 1 - max(N - 1, 30) + 1
+    assert out["glitch"][1].n_glitch_dropped == 0
+    noise = 0.05 * out["clean"][1].noise_gain                  # the target's noise, rad/s^2
+    for k, (a, b) in enumerate(zip(clean, glitch)):
+        if a is None:
+            assert b is None
+            continue
+        assert b[0].shape == a[0].shape                           # nothing dropped
+        if k - N + 1 <= 30 <= k:
+            torch.testing.assert_close(b[1][[0, 1, 3]], a[1][[0, 1, 3]], rtol=0, atol=0)
+            assert float((b[1][2] - a[1][2]).abs().max()) < noise
+            assert float((b[0][2] - a[0][2]).abs().max()) < 0.05  # qd_c: one reading of 51 moved
+        else:
+            torch.testing.assert_close(b[1], a[1], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="glitch"):
+        WindowedAcceleration(dt, 0.05, glitch="median")

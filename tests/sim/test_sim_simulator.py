@@ -413,3 +413,29 @@ def test_glitches_scale_readings_at_the_given_rate_reproducibly():
     assert all(torch.equal(o.q, o.q_true) for o in clean)
     with pytest.raises(ValueError, match="glitch_rate"):
         SensorNoise(glitch_rate=1.5)
+
+
+def test_glitch_scale_one_is_the_same_noise_sequence_without_the_glitches():
+    """The control of the glitch experiments (results/noisy_online_g_v/): ``glitch_scale = 1``
+    draws the same random numbers as ``glitch_scale = 1e3`` at the same rate, so the two noisy
+    streams are equal everywhere but at the glitched elements, and there the glitched reading is
+    the control's reading times the scale."""
+    arm, cam = default_arm()
+    torch.manual_seed(0)
+
+    def run(scale):
+        sim = Simulator(arm, cam, batch_shape=(20,), noise=SensorNoise(q=0.01, qd=0.05, v=1.0, vd=1.0,
+                        glitch_rate=0.05, glitch_scale=scale), seed=5)
+        sim.reset(q0=torch.full((20, 2), 0.3, dtype=torch.float64))
+        return [sim.step(torch.full((20, 2), 0.5, dtype=torch.float64)) for _ in range(30)]
+
+    glitchy, control = run(1e3), run(1.0)
+    n_hit = 0
+    for g, c in zip(glitchy, control):
+        assert torch.equal(g.q_true, c.q_true)          # the glitches never reach the body here
+        for name in ("q", "qd", "v", "vd"):
+            a, b = getattr(g, name), getattr(c, name)
+            hit = a != b
+            assert torch.allclose(a[hit], b[hit] * 1e3, rtol=1e-12, atol=0.0), name
+            n_hit += int(hit.sum())
+    assert n_hit > 0

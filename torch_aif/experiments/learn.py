@@ -398,6 +398,8 @@ class OnlineH:
     update (``MLPPredictor.average``; measured in ``results/noisy_online_g_v/``: it did not help).
     ``g_v`` (a predictor, or ``None``): learned online too, from the sensed ``(q, v)`` pair of
     each sample whose marker is visible, with the same knobs (reach's ``online.learn_g_v``).
+    ``qdd_glitch``: what the smoother does with a window that holds a glitching reading, ``"drop"``
+    the sample or ``"replace"`` the reading by the window's median (``WindowedAcceleration``).
 
     Change detection (``change`` = a :class:`~torch_aif.learners.change.ChangeDetector`, or
     ``None``): before each update the new samples are scored by ``h`` (prequential squared error
@@ -408,7 +410,8 @@ class OnlineH:
 
     def __init__(self, h, dt: float, sample_period: float, update_period: float, q_lower, q_upper,
                  new_fraction=None, steps_per_update=None, change=None, qdd_target: str = "finite_difference",
-                 qdd_window: float = 0.05, lr=None, average_tau: float = 0.0, g_v=None):
+                 qdd_window: float = 0.05, lr=None, average_tau: float = 0.0, g_v=None,
+                 qdd_glitch: str = "drop"):
         from torch_aif.learners.smoothing import WindowedAcceleration
         if qdd_target not in ONLINE_QDD_TARGETS:
             raise ValueError(f"OnlineH: qdd_target must be one of {ONLINE_QDD_TARGETS}, got {qdd_target!r}")
@@ -420,7 +423,7 @@ class OnlineH:
                                   lr_min=None if lr is None or not hasattr(model, "lr_min") else min(model.lr_min, lr))
         set_learner_knobs(h, average=math.exp(-update_period / average_tau) if average_tau > 0 else None)
         self.qdd_target = qdd_target
-        self.smoother = (WindowedAcceleration(dt, qdd_window, q_lower, q_upper)
+        self.smoother = (WindowedAcceleration(dt, qdd_window, q_lower, q_upper, glitch=qdd_glitch)
                          if qdd_target == "smoothed" else None)
         self.every_sample = max(1, round(sample_period / dt))
         self.every_update = max(self.every_sample, round(update_period / dt))
@@ -509,7 +512,7 @@ def make_online_h(h, online, dt: float, arm, noise_qd: float, g_v=None) -> Onlin
     out = OnlineH(h, dt, online.sample_period, online.update_period, arm.q_lower, arm.q_upper,
                   online.new_fraction, online.steps_per_update, make_change_detector(online),
                   resolve_qdd_target(online.qdd_target, noise_qd), online.qdd_window, online.lr,
-                  online.average_tau, g_v=g_v if learn_g else None)
+                  online.average_tau, g_v=g_v if learn_g else None, qdd_glitch=online.qdd_glitch)
     enable_readout(h, online)
     return out
 

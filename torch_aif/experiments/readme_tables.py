@@ -554,8 +554,12 @@ def block_noisy_online_lr(res: Results) -> str:
 NOISY_G_V_ROWS = [
     ("mlp, noisy sensors, `online.lr=1e-3`, `g_v` fixed (before)", "learn_nol_noisy_mlp", "gvo_base"),
     ("mlp, noisy sensors, `online.lr=5e-4`, `g_v` online (now, default)", "learn_nol_noisy_mlp", "gvo_g5"),
-    ("mlp, noisy sensors + 0.1 % glitches in every modality, `online.lr=5e-4`, `g_v` online (default)",
-     "learn_nol_noisy_mlp", "gvo_g5_glitch"),
+    ("mlp, noisy sensors + 0.1 % glitches in every modality, `online.lr=5e-4`, `g_v` online, "
+     "`online.qdd_glitch=drop` (before)", "learn_nol_noisy_mlp", "gvo_g5_glitch"),
+    ("the same, glitching readings replaced by their window's median (`online.qdd_glitch=replace`, now default)",
+     "learn_nol_noisy_mlp", "gvo_g5_glitchrep"),
+    ("the same random draws without the glitches (`sim.noise.glitch_scale=1`: the control of the two rows above)",
+     "learn_nol_noisy_mlp", "gvo_g5_glitch1"),
     ("mlp, noisy sensors + 0.1 % glitches, `online.lr=5e-4`, `g_v` fixed", "learn_nol_noisy_mlp", "gvo_g5fix_glitch"),
     ("mlp, noisy sensors, `online.lr=5e-4`, `g_v` online, `online.qdd_window=0.1`", "learn_nol_noisy_mlp",
      "gvo_g5_w10"),
@@ -595,12 +599,18 @@ ROBUST_ROWS = [
     ("default arm, + 0.1 % glitches in every modality, before the Hampel windows (commit c71c8b9)",
      "default/robust_default_glitch_before_hampel"),
     ("default arm, + 0.1 % glitches", "default/robust_default_glitch_off"),
-    ("default arm, + 0.1 % glitches (now)", "default/robust_default_glitch"),
+    ("default arm, + 0.1 % glitches, windows holding a glitch dropped (`online.qdd_glitch=drop`)",
+     "default/robust_default_glitch"),
+    ("default arm, + 0.1 % glitches, the glitching readings replaced (`online.qdd_glitch=replace`, now)",
+     "default/robust_default_glitch_rep"),
     ("3-DOF skew arm, noisy sensors, no glitches", "arm3dof/robust_arm3dof_noisy"),
-    ("3-DOF skew arm, + 0.1 % glitches", "arm3dof/robust_arm3dof_glitch"),
+    ("3-DOF skew arm, + 0.1 % glitches, `online.qdd_glitch=drop`", "arm3dof/robust_arm3dof_glitch"),
     ("3-DOF skew arm, `g_v=projective h=inertial`, noisy sensors, no glitches",
      "arm3dof/robust_arm3dof_structured_noisy"),
-    ("3-DOF skew arm, `g_v=projective h=inertial`, + 0.1 % glitches", "arm3dof/robust_arm3dof_structured_glitch"),
+    ("3-DOF skew arm, `g_v=projective h=inertial`, + 0.1 % glitches, `online.qdd_glitch=drop`",
+     "arm3dof/robust_arm3dof_structured_glitch"),
+    ("3-DOF skew arm, `g_v=projective h=inertial`, + 0.1 % glitches, `online.qdd_glitch=replace` (now)",
+     "arm3dof/robust_arm3dof_structured_glitch_rep"),
 ]
 
 

@@ -613,6 +613,12 @@ class OnlineLearning:
     # auto = smoothed when sim.noise.qd > 0, else finite_difference
     qdd_target: str = "auto"
     qdd_window: float = 0.05
+    # smoothed targets: a window holding a glitching q/qd reading (Hampel identifier) is dropped
+    # (drop, what WindowedAcceleration and OnlineH do unless told) or the reading is replaced by
+    # the window's median (replace, the default here): with 0.1 % glitches, dropping threw away
+    # ~19 % of h's online samples and cost goals (results/noisy_online_g_v/: 56/66 -> 60/66, 61/66
+    # on the same noise draws without the glitches)
+    qdd_glitch: str = "replace"
     # while acting, optionally override the learner's own mix of new vs replayed samples and
     # its optimiser steps per update and its learning rate (mlp: MLPPredictor.new_fraction /
     # steps_per_update / lr, the last also lowering lr_min to it)
@@ -646,6 +652,7 @@ class OnlineLearning:
             gt0(prefix, k, getattr(self, k))
         ge0(prefix, "readout_window", self.readout_window)
         one_of(prefix, "qdd_target", self.qdd_target, ("auto", "smoothed", "finite_difference"))
+        one_of(prefix, "qdd_glitch", self.qdd_glitch, ("drop", "replace"))
         gt0(prefix, "qdd_window", self.qdd_window)
         if self.change_factor != 0 and not self.change_factor > 1:
             raise ConfigError(f"{prefix}change_factor: must be 0 (off) or > 1, got {self.change_factor}")

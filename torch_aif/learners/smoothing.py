@@ -37,7 +37,11 @@ sample whose window holds it, ``N`` samples in a row, far more than the learner'
 takes for isolated outliers. So a sample is also dropped when a sensed ``q`` or ``qd`` in its window
 lies more than ``hampel`` robust standard deviations from the window's median (the Hampel
 identifier: scale ``1.4826 MAD`` of the window; a smooth signal over 50 ms, a ramp plus noise,
-stays within ~2 of them; default ``hampel = 8``, 0 = off).
+stays within ~2 of them; default ``hampel = 8``, 0 = off). With ``glitch = "replace"`` the sample
+is kept instead and only the flagged readings are replaced by their window's median (the Hampel
+filter proper): at 0.1 % glitches per element and 1 kHz, a 51-step window of 2 joints holds one in
+~19 % of the samples, all of which ``"drop"`` (the default) throws away. A replaced reading moves
+the slope by at most ``|w_i| |qd_i - median|``, within the noise of the target for a smooth signal.
 """
 from __future__ import annotations
 
@@ -57,6 +61,9 @@ class WindowedAcceleration:
         margin: distance to a limit that counts as "at the stop" [rad].
         hampel: drop a sample whose window holds a sensed ``q``/``qd`` this many robust standard
             deviations from the window's median (module doc; 0 = off).
+        glitch: ``"drop"`` such a sample (counted in ``n_glitch_dropped``) or ``"replace"`` the
+            flagged readings by the window's median and keep it (``n_glitch_replaced``: readings
+            replaced, a glitch counted once in each window that holds it).
 
     ``push(q, qd, tau)`` once per step with the sensed ``q, qd (*B, n)`` of that step and the torque
     ``tau (*B, n)`` applied over the step that led to it; ``sample()`` returns
@@ -65,7 +72,7 @@ class WindowedAcceleration:
     """
 
     def __init__(self, dt: float, window: float = 0.05, q_lower=None, q_upper=None, margin: float = 1e-3,
-                 hampel: float = 8.0):
+                 hampel: float = 8.0, glitch: str = "drop"):
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"WindowedAcceleration: dt must be > 0, got {dt!r}")
         if not (math.isfinite(window) and window >= 0):
@@ -77,7 +84,11 @@ class WindowedAcceleration:
         if not (math.isfinite(hampel) and hampel >= 0):
             raise ValueError(f"WindowedAcceleration: hampel must be >= 0, got {hampel!r}")
         self.hampel = float(hampel)
+        if glitch not in ("drop", "replace"):
+            raise ValueError(f"WindowedAcceleration: glitch must be 'drop' or 'replace', got {glitch!r}")
+        self.glitch = glitch
         self.n_glitch_dropped = 0                                     # samples dropped by it
+        self.n_glitch_replaced = 0                                    # readings replaced by it
         i = torch.arange(self.N, dtype=torch.float64) - self.m
         S = float((i ** 2).sum())
         self._w = i / (self.dt * S)                                   # slope weights (N,)
@@ -108,6 +119,8 @@ class WindowedAcceleration:
         order = (torch.arange(self.N) + self.head) % self.N          # oldest first
         buf = self._buf[order]                                       # (N, *B, 3, n)
         q, qd, tau = buf[..., 0, :], buf[..., 1, :], buf[..., 2, :]
+        if self.hampel > 0 and self.glitch == "replace":
+            q, qd = self._replace_outliers(q), self._replace_outliers(qd)
         shape = (-1,) + (1,) * (q.dim() - 1)
         w, K = self._w.to(q).reshape(shape), self._K.to(q).reshape(shape)
         qdd = (w * qd).sum(0)
@@ -119,7 +132,7 @@ class WindowedAcceleration:
         if self.q_lower is not None:
             lo, hi = self.q_lower.to(q), self.q_upper.to(q)
             keep = ((q > lo + self.margin) & (q < hi - self.margin)).all(-1).all(0)
-        if self.hampel > 0:
+        if self.hampel > 0 and self.glitch == "drop":
             glitch = torch.zeros_like(keep)
             for sig in (q, qd):                                      # (N, *B, n)
                 med = sig.median(0).values
@@ -131,6 +144,15 @@ class WindowedAcceleration:
         keep = keep.reshape(-1)
         x = torch.cat([tau_bar, q_c, qd_c], -1).reshape(-1, 3 * n)[keep]
         return x, qdd.reshape(-1, n)[keep]
+
+    def _replace_outliers(self, sig: torch.Tensor) -> torch.Tensor:
+        """``sig (N, *B, n)`` with each reading beyond ``hampel`` robust sigmas of its window's
+        median replaced by that median (the Hampel filter)."""
+        med = sig.median(0).values
+        dev = (sig - med).abs()
+        bad = dev > self.hampel * 1.4826 * dev.median(0).values + 1e-12
+        self.n_glitch_replaced += int(bad.sum())
+        return torch.where(bad, med.expand_as(sig), sig)
 
     def state_dict(self) -> dict:
         return {"buf": None if self._buf is None else self._buf.clone(), "count": self.count,
