@@ -28,6 +28,7 @@ BAD = [
     ("reach", ["online.lr=0"], "online.lr", "> 0"),                          # online learning rate
     ("reach", ["online.average_tau=-1"], "online.average_tau", ">= 0"),      # served-weight averaging
     ("reach", ["online.qdd_glitch=median"], "online.qdd_glitch", "one of"),   # glitching windows: drop | replace
+    ("adapt", ["online.change_statistic=mode"], "online.change_statistic", "one of"),
     ("learn", ["h.kind=transformer"], "h.kind", "one of"),                   # unknown predictor kind
     ("learn", ["h=transformer"], "h", "unknown choice"),                     # unknown predictor group
     ("learn", ["predictor=nn"], "predictor", "unknown choice"),

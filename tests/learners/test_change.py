@@ -48,6 +48,32 @@ def test_non_finite_errors_count_as_changes_and_state_round_trips():
     assert a.n_changes == 1
 
 
+def test_median_ignores_a_burst_of_two_updates_but_not_a_sustained_jump():
+    """A burst (two updates at 1e4x the level, a move's first samples) fires the mean test and
+    not the median one; a sustained jump (a payload) fires both, the median within the window's
+    half; both restart their baselines and state round-trips (the median's list too)."""
+    rng = random.Random(3)
+    stream = _noisy(0.05, 300, rng) + [500.0, 500.0] + _noisy(0.05, 200, rng) + _noisy(3.0, 100, rng)
+    hits = {}
+    for stat in ("mean", "median"):
+        det = ChangeDetector(factor=10, window=10, min_baseline=20, holdoff=30, statistic=stat)
+        hits[stat] = [i for i, e in enumerate(stream) if det.update(e)]
+    assert hits["mean"][0] in (300, 301), hits
+    assert 502 <= hits["mean"][-1] < 512, hits
+    assert len(hits["median"]) == 1 and 502 + 4 <= hits["median"][0] < 502 + 10, hits
+    a = ChangeDetector(factor=5, window=4, min_baseline=8, holdoff=10, statistic="median")
+    for e in _noisy(0.1, 30, rng):
+        a.update(e)
+    b = ChangeDetector(factor=5, window=4, min_baseline=8, holdoff=10, statistic="median")
+    b.load_state_dict(a.state_dict())
+    assert b.base_vals == a.base_vals and len(a.base_vals) == 30 - 4
+    tail = _noisy(0.1, 5, rng) + _noisy(2.0, 6, rng) + _noisy(0.1, 20, rng)
+    assert [a.update(e) for e in tail] == [b.update(e) for e in tail]
+    assert a.n_changes == 1
+    with pytest.raises(ValueError, match="statistic"):
+        ChangeDetector(factor=3, window=2, min_baseline=2, holdoff=2, statistic="mode")
+
+
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="factor"):
         ChangeDetector(factor=1.0, window=2, min_baseline=2, holdoff=2)

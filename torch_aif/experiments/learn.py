@@ -525,4 +525,4 @@ def make_change_detector(online):
     per = online.update_period
     return ChangeDetector(online.change_factor, max(1, round(online.change_window / per)),
                           max(1, round(online.change_min_baseline / per)),
-                          max(1, round(online.change_holdoff / per)))
+                          max(1, round(online.change_holdoff / per)), statistic=online.change_statistic)

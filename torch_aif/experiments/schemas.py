@@ -645,6 +645,9 @@ class OnlineLearning:
     change_window: float = 0.5
     change_min_baseline: float = 3.0
     change_holdoff: float = 5.0
+    # mean | median of the window's and the baseline's update errors (ChangeDetector.statistic):
+    # a median does not read a burst of one or two updates (a move's first samples) as a change
+    change_statistic: str = "mean"
 
     def check(self, prefix: str) -> None:
         for k in ("sample_period", "update_period", "recent_window", "readout_ridge",
@@ -653,6 +656,7 @@ class OnlineLearning:
         ge0(prefix, "readout_window", self.readout_window)
         one_of(prefix, "qdd_target", self.qdd_target, ("auto", "smoothed", "finite_difference"))
         one_of(prefix, "qdd_glitch", self.qdd_glitch, ("drop", "replace"))
+        one_of(prefix, "change_statistic", self.change_statistic, ("mean", "median"))
         gt0(prefix, "qdd_window", self.qdd_window)
         if self.change_factor != 0 and not self.change_factor > 1:
             raise ConfigError(f"{prefix}change_factor: must be 0 (off) or > 1, got {self.change_factor}")

@@ -16,6 +16,13 @@ restart, at least ``min_baseline`` of them) and declares a change when ``s > fac
 change it ignores ``holdoff`` updates (the learner is re-learning; errors are expected to be
 high), then restarts its baseline from the new errors. A test of this kind is a simplified
 Page-Hinkley / CUSUM-type mean-shift detector; it needs no model of the change.
+
+``statistic="median"`` uses the medians of the two instead of their means (the baseline's over its
+last ``max_baseline`` updates). A mean reads a burst of one or two updates as a change: on the
+3-DOF skew arm the GP's first samples of each new move had errors ~1e3 times the held goal's, and
+the mean over 0.5 s declared a "change" there, after which the learner forgot its samples
+(``results/any_robot/arm3dof/adapt_gp_g_v_online_h_err.json``). A median moves only when more than
+half of the window's updates do, as after a payload, whose error is in every sample.
 """
 from __future__ import annotations
 
@@ -31,14 +38,23 @@ class ChangeDetector:
         window: updates in the short-term mean.
         min_baseline: updates the baseline needs before any test.
         holdoff: updates ignored after a change, before the baseline restarts.
+        statistic: ``"mean"`` (default) or ``"median"`` of the short-term window and the baseline.
+        max_baseline: the median baseline keeps the last this many updates.
     """
 
-    def __init__(self, factor: float, window: int, min_baseline: int, holdoff: int):
+    def __init__(self, factor: float, window: int, min_baseline: int, holdoff: int,
+                 statistic: str = "mean", max_baseline: int = 2000):
         if not (isinstance(factor, (int, float)) and factor > 1 and math.isfinite(factor)):
             raise ValueError(f"ChangeDetector: factor must be a finite number > 1, got {factor!r}")
         for name, val in (("window", window), ("min_baseline", min_baseline), ("holdoff", holdoff)):
             if isinstance(val, bool) or not isinstance(val, int) or val < 1:
                 raise ValueError(f"ChangeDetector: {name} must be an int >= 1, got {val!r}")
+        if statistic not in ("mean", "median"):
+            raise ValueError(f"ChangeDetector: statistic must be 'mean' or 'median', got {statistic!r}")
+        if isinstance(max_baseline, bool) or not isinstance(max_baseline, int) or max_baseline < min_baseline:
+            raise ValueError(f"ChangeDetector: max_baseline must be an int >= min_baseline, got {max_baseline!r}")
+        self.statistic, self.max_baseline = statistic, max_baseline
+        self.base_vals: list = []    # the median baseline's updates (the last max_baseline)
         self.factor, self.window = float(factor), window
         self.min_baseline, self.holdoff = min_baseline, holdoff
         self.recent: list = []       # the last `window` errors
@@ -59,22 +75,36 @@ class ChangeDetector:
             if math.isfinite(old):
                 self.base_sum += old
                 self.base_n += 1
+                if self.statistic == "median":
+                    self.base_vals.append(old)
+                    if len(self.base_vals) > self.max_baseline:
+                        self.base_vals.pop(0)
         if self.base_n < self.min_baseline or len(self.recent) < self.window:
             return False
-        short = sum(self.recent) / len(self.recent)
-        base = self.base_sum / self.base_n
+        if self.statistic == "median":
+            short, base = _median(self.recent), _median(self.base_vals)
+        else:
+            short, base = sum(self.recent) / len(self.recent), self.base_sum / self.base_n
         if short > self.factor * base:
             self.n_changes += 1
-            self.recent, self.base_sum, self.base_n = [], 0.0, 0
+            self.recent, self.base_sum, self.base_n, self.base_vals = [], 0.0, 0, []
             self.wait = self.holdoff
             return True
         return False
 
     def state_dict(self) -> dict:
         return {"recent": list(self.recent), "base_sum": self.base_sum, "base_n": self.base_n,
-                "wait": self.wait, "n_changes": self.n_changes}
+                "wait": self.wait, "n_changes": self.n_changes, "base_vals": list(self.base_vals)}
 
     def load_state_dict(self, d: dict) -> None:
         self.recent = list(d["recent"])
+        self.base_vals = list(d.get("base_vals", []))
         self.base_sum, self.base_n = float(d["base_sum"]), int(d["base_n"])
         self.wait, self.n_changes = int(d["wait"]), int(d["n_changes"])
+
+
+def _median(vals: list) -> float:
+    """The median of a non-empty list (the mean of the two middle values for an even count)."""
+    v = sorted(vals)
+    k = len(v) // 2
+    return v[k] if len(v) % 2 else 0.5 * (v[k - 1] + v[k])
