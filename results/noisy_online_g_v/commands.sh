@@ -76,13 +76,17 @@ cp runs/reach/gvo_panda_noisy_structured_g/metrics.json results/noisy_online_g_v
 cp runs/reach/gvo_panda_noisy_structured_g/learn/metrics.json results/noisy_online_g_v/learn_gvo_panda_structured.json
 # adapt (0.5 kg at 5 s) with the same noisy MLP: g_v fixed (adapt's default) and learned online
 ajobs=("online.learn_g_v=false name=gvo_adapt_base" "online.learn_g_v=true name=gvo_adapt_g")
+# + 0.1 % glitches (session 16, online.qdd_glitch=replace, the default since), and the control on the
+# same random draws without them (glitch_scale=1)
+ajobs+=("online.learn_g_v=true sim.noise.glitch_rate=0.001 online.qdd_glitch=replace name=gvo_adapt_glitch")
+ajobs+=("online.learn_g_v=true sim.noise.glitch_rate=0.001 sim.noise.glitch_scale=1.0 online.qdd_glitch=replace name=gvo_adapt_glitch1")
 printf '%s\n' "${ajobs[@]}" | xargs -P "$JOBS" -I{} sh -c \
   "python train/adapt.py predictor=mlp $N agent=noisy pretrained=runs/learn/nol_noisy_mlp {} > /dev/null"
 # noise-free, models learned in the run, seed 0, g_v learned online (now adapt's default too): against
 # the seed-0 jobs of results/sweep/adapt_seeds/ (g_v fixed)
 printf '%s\n' "predictor=mlp seed=0 name=gvo_adapt_clean_mlp_g" "predictor=gp seed=0 name=gvo_adapt_clean_gp_g" | \
   xargs -P "$JOBS" -I{} sh -c 'python train/adapt.py {} figures=false progress=false online.learn_g_v=true > /dev/null'
-for n in gvo_adapt_base gvo_adapt_g gvo_adapt_clean_mlp_g gvo_adapt_clean_gp_g; do
+for n in gvo_adapt_base gvo_adapt_g gvo_adapt_glitch gvo_adapt_glitch1 gvo_adapt_clean_mlp_g gvo_adapt_clean_gp_g; do
   cp "runs/adapt/$n/metrics.json" "results/noisy_online_g_v/adapt_$n.json"
 done
 for r in nol_noisy_mlp nol_clean_mlp nol3_noisy_mlp gvo_noisy_gp gvo3_noisy_structured; do
