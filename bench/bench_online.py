@@ -6,15 +6,17 @@ goals: 11) driven by the learn stage's exploration oscillator (a rich stream; th
 stream is slower), ``--seconds`` of simulated time at the config's 1 kHz. One
 :class:`~torch_aif.experiments.learn.OnlineH` per row is fed the same observations
 (``make_online_h``, as ``reach`` builds it: the smoothed ``qdd`` targets under noise, an update
-every ``online.update_period`` with ``online.steps_per_update`` optimiser steps); the learners are
-fresh (built from the config, not trained: the cost of an update does not depend on the weights).
+every ``online.update_period`` with ``online.steps_per_update`` optimiser steps). The learners are
+the ``learn`` run given as ``--pretrained`` (one per predictor kind, ``kind=path``), else fresh
+from the config: an MLP's update costs the same either way, a GP's grows with its support set
+(time it pretrained).
 Timed: the wall time inside ``OnlineH.step`` (sampling, smoothing, the updates), the simulator
 and oscillator excluded, at ``torch.set_num_threads(--threads)``. Printed per row: ms per update,
 us per control step (the update's cost spread over the steps between updates: what a 1 kHz
 loop's 1000 us budget pays for learning), and the ratio to the first row.
 
     python bench/bench_online.py                      # mlp, h online vs h + g_v online
-    python bench/bench_online.py --predictors mlp,gp  # the GP too
+    python bench/bench_online.py --predictors mlp,gp --pretrained gp=runs/learn/gvo_noisy_gp
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from torch_aif.experiments.build import build_arm, build_oscillator, build_predictor, build_sim, torch_dtype  # noqa: E402
 from torch_aif.experiments.config import compose  # noqa: E402
-from torch_aif.experiments.learn import make_online_h  # noqa: E402
+from torch_aif.experiments.learn import load_models, make_online_h  # noqa: E402
 
 
 def main(argv=None):
@@ -42,7 +44,9 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3, help="timed passes per row (the best is kept)")
+    ap.add_argument("--pretrained", default="", help="kind=learn-run-dir[,kind=dir]: start from these models")
     a = ap.parse_args(argv)
+    pretrained = dict(kv.split("=", 1) for kv in a.pretrained.split(",") if kv)
     torch.set_num_threads(a.threads)
     over = a.overrides.split() + ([f"robot={a.robot}"] if a.robot else [])
 
@@ -73,8 +77,11 @@ def main(argv=None):
         cfg = compose("reach", over + [f"predictor={kind}", f"online.learn_g_v={str(learn_g_v).lower()}"])
         best, n_up = float("inf"), 0
         for _ in range(a.repeats):
-            g_v = build_predictor(cfg.g_v, "g_v", arm, camera, dtype, cfg.device, cfg.seed)
-            h = build_predictor(cfg.h, "h", arm, camera, dtype, cfg.device, cfg.seed)
+            if kind in pretrained:
+                g_v, h = load_models(pretrained[kind], cfg, arm, camera)
+            else:
+                g_v = build_predictor(cfg.g_v, "g_v", arm, camera, dtype, cfg.device, cfg.seed)
+                h = build_predictor(cfg.h, "h", arm, camera, dtype, cfg.device, cfg.seed)
             online = make_online_h(h, cfg.online, cfg.sim.dt, arm, cfg.sim.noise.qd, g_v=g_v)
             n_up = 0
             t0 = time.perf_counter()
@@ -83,7 +90,7 @@ def main(argv=None):
             best = min(best, time.perf_counter() - t0)
         us_step = 1e6 * best / len(stream)
         first = first if first is not None else us_step
-        what = "h, g_v" if learn_g_v else "h"
+        what = ("h, g_v" if learn_g_v else "h") + (" (pretrained)" if kind in pretrained else "")
         print(f"| {kind} | {what} | {n_up} | {1e3 * best / max(n_up, 1):.2f} | {us_step:.0f} | "
               f"{us_step / first:.2f} |")
 
