@@ -109,9 +109,9 @@ def test_auto_target_follows_the_declared_velocity_noise():
     assert resolve_qdd_target("true", 0.05) == "true"
 
 
-def test_a_glitch_drops_the_windows_that_hold_it_and_nothing_else():
-    """Noisy ramps (4 arms, 2 joints); one qd reading of arm 2 scaled x1e3 at step 30: exactly
-    the samples whose window holds it are dropped for arm 2; every other sample is unchanged."""
+def _ramps_with_a_glitch():
+    """Noisy ramps ``(T=200, 4 arms, 2 joints)`` at 1 kHz and the same ``qd`` with its reading of
+    arm 2, joint 1 at step 30 scaled x1e3: ``dt, T, q, qd, glitchy_qd, tau``."""
     g = torch.Generator().manual_seed(0)
     dt, T = 1e-3, 200
     t = torch.arange(T, dtype=torch.float64)[:, None, None] * dt
@@ -120,6 +120,13 @@ def test_a_glitch_drops_the_windows_that_hold_it_and_nothing_else():
     tau = torch.ones(T, 4, 2, dtype=torch.float64)
     glitchy = qd.clone()
     glitchy[30, 2, 1] *= 1e3
+    return dt, T, q, qd, glitchy, tau
+
+
+def test_a_glitch_drops_the_windows_that_hold_it_and_nothing_else():
+    """Noisy ramps (4 arms, 2 joints); one qd reading of arm 2 scaled x1e3 at step 30: exactly
+    the samples whose window holds it are dropped for arm 2; every other sample is unchanged."""
+    dt, T, q, qd, glitchy, tau = _ramps_with_a_glitch()
     out = {}
     for name, v in (("clean", qd), ("glitch", glitchy)):
         s = WindowedAcceleration(dt, 0.05)
@@ -152,14 +159,7 @@ def test_replace_mode_keeps_every_sample_and_removes_the_glitch():
     sample whose window does not hold the glitch is bit-identical to the clean stream's, and those
     that hold it stay within the target's noise of the clean ones (the reading replaced by the
     window's median, not the x1e3 value)."""
-    g = torch.Generator().manual_seed(0)
-    dt, T = 1e-3, 200
-    t = torch.arange(T, dtype=torch.float64)[:, None, None] * dt
-    qd = 0.5 + 3.0 * t + 0.05 * torch.randn(T, 4, 2, generator=g, dtype=torch.float64)
-    q = 0.2 + 0.5 * t + 1.5 * t ** 2 + 0.01 * torch.randn(T, 4, 2, generator=g, dtype=torch.float64)
-    tau = torch.ones(T, 4, 2, dtype=torch.float64)
-    glitchy = qd.clone()
-    glitchy[30, 2, 1] *= 1e3
+    dt, T, q, qd, glitchy, tau = _ramps_with_a_glitch()
     out = {}
     for name, v in (("clean", qd), ("glitch", glitchy)):
         s = WindowedAcceleration(dt, 0.05, glitch="replace")
