@@ -36,4 +36,9 @@ keep_adapt s13_adapt3 adapt_seeds
 # adapt again at its default since g_v learns online too (online.learn_g_v, results/noisy_online_g_v/)
 python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false name=s15_adapt3_g
 keep_adapt s15_adapt3_g adapt_seeds_g_v
+
+# the same with the change detector's medians instead of its means (online.change_statistic, session 16)
+python train/adapt.py -m predictor=mlp,gp seed=0,1,2 figures=false progress=false online.change_statistic=median \
+  name=s16_adapt3_median
+keep_adapt s16_adapt3_median adapt_seeds_median
 python train/readme_tables.py

@@ -259,6 +259,11 @@ def block_adapt_seeds_g_v(res: Results) -> str:
     return _adapt_seeds_table(res, "sweep/adapt_seeds_g_v")
 
 
+def block_adapt_seeds_median(res: Results) -> str:
+    """The same sweep with the change detector's medians (``online.change_statistic=median``)."""
+    return _adapt_seeds_table(res, "sweep/adapt_seeds_median")
+
+
 def _adapt_seeds_table(res: Results, d: str) -> str:
     """Adaptation over seeds (``python train/adapt.py -m predictor=mlp,gp seed=0,1,2``, models
     learned in each job, kept as ``results/<d>/predictor=<kind>,seed=<s>/metrics.json``):
@@ -841,6 +846,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "paper_seeds": block_paper_seeds,
     "adapt_seeds": block_adapt_seeds,
     "adapt_seeds_g_v": block_adapt_seeds_g_v,
+    "adapt_seeds_median": block_adapt_seeds_median,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
