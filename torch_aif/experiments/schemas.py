@@ -646,7 +646,8 @@ class OnlineLearning:
     change_min_baseline: float = 3.0
     change_holdoff: float = 5.0
     # mean | median of the window's and the baseline's update errors (ChangeDetector.statistic):
-    # a median does not read a burst of one or two updates (a move's first samples) as a change
+    # a median does not read a burst of one or two updates (a move's first samples) as a change,
+    # but at the same change_factor it false-alarms more (results/sweep/adapt_seeds_median/)
     change_statistic: str = "mean"
 
     def check(self, prefix: str) -> None:
