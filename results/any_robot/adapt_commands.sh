@@ -26,3 +26,7 @@ done
 python -c "import json, numpy as np; z = np.load('runs/adapt/s15_arm3dof_gp_g/trajectory.npz'); \
 json.dump({'t': [round(float(x), 4) for x in z['t_h_err']], 'h_err': [float(x) for x in z['h_err']]}, \
 open('results/any_robot/arm3dof/adapt_gp_g_v_online_h_err.json', 'w'))"
+# the GP row with the change detector's medians (online.change_statistic=median, session 16)
+python train/adapt.py robot.urdf=tests/assets/arm3dof_skew.urdf predictor=gp progress=false figures=false \
+  online.change_statistic=median name=s16_arm3dof_gp_g_median
+cp runs/adapt/s16_arm3dof_gp_g_median/metrics.json results/any_robot/arm3dof/adapt_gp_g_v_online_median.json

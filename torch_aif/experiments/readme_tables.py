@@ -739,6 +739,8 @@ ADAPT_ARM3DOF_ROWS = [
     ("mlp, the same, `g_v` learned online too (adapt's default since `results/noisy_online_g_v/`)",
      "any_robot/arm3dof/adapt_mlp_g_v_online"),
     ("gp, the same, `g_v` learned online too", "any_robot/arm3dof/adapt_gp_g_v_online"),
+    ("gp, the same, the change detector's medians (`online.change_statistic=median`)",
+     "any_robot/arm3dof/adapt_gp_g_v_online_median"),
     ("`g_v=projective h=inertial` (before the trust region)", "any_robot/arm3dof/adapt_structured"),
 ]
 

@@ -22,7 +22,8 @@ last ``max_baseline`` updates). A mean reads a burst of one or two updates as a 
 3-DOF skew arm the GP's first samples of each new move had errors ~1e3 times the held goal's, and
 the mean over 0.5 s declared a "change" there, after which the learner forgot its samples
 (``results/any_robot/arm3dof/adapt_gp_g_v_online_h_err.json``). A median moves only when more than
-half of the window's updates do, as after a payload, whose error is in every sample. Measured
+half of the window's updates do, as after a payload, whose error is in every sample. (On that
+3-DOF run it fired at the same move too, 0.1 s later: those errors lasted longer.) Measured
 on ``adapt``'s seed sweep it is worse at the same ``factor`` (``results/sweep/adapt_seeds_median/``:
 the median baseline is lower than the mean one, so the test is more sensitive; false alarms
 before the payload), so the mean is the default.
