@@ -73,10 +73,10 @@ def main(argv=None):
     print("| predictor | learned online | updates | ms per update | us per control step | ratio |")
     print("|---|---|---|---|---|---|")
     first = None
-    for kind, learn_g_v in rows:
+    for i, (kind, learn_g_v) in enumerate(rows):
         cfg = compose("reach", over + [f"predictor={kind}", f"online.learn_g_v={str(learn_g_v).lower()}"])
         best, n_up = float("inf"), 0
-        for _ in range(a.repeats):
+        for rep in range(a.repeats + (i == 0)):       # one untimed warm-up pass before the first row
             if kind in pretrained:
                 g_v, h = load_models(pretrained[kind], cfg, arm, camera)
             else:
@@ -87,7 +87,8 @@ def main(argv=None):
             t0 = time.perf_counter()
             for o in stream:
                 n_up += online.step(o) is not None
-            best = min(best, time.perf_counter() - t0)
+            if not (i == 0 and rep == 0):
+                best = min(best, time.perf_counter() - t0)
         us_step = 1e6 * best / len(stream)
         first = first if first is not None else us_step
         what = ("h, g_v" if learn_g_v else "h") + (" (pretrained)" if kind in pretrained else "")

@@ -780,6 +780,18 @@ def block_faults(res: Results) -> str:
                      "gate off: nMSE (x clean)"], rows)
 
 
+def block_online_cost(res: Results) -> str:
+    """What learning online costs (``python bench/bench_online.py``; its printed tables kept as
+    ``results/bench/online_cost_default.txt`` and ``online_cost_panda.txt``), cells as printed."""
+    rows = []
+    for robot, f in (("default arm", "bench/online_cost_default.txt"), ("Panda", "bench/online_cost_panda.txt")):
+        for r in res.md_table(f, "predictor"):
+            rows.append([robot, r["predictor"], r["learned online"], r["updates"], r["ms per update"],
+                         r["us per control step"], r["ratio"]])
+    return markdown(["robot", "predictor", "learned online", "updates", "ms per update",
+                     "us per control step", "ratio (within the robot's run)"], rows)
+
+
 def block_learning(res: Results) -> str:
     """Learned models on a held-out trajectory (``python bench/bench_learning.py``; its output
     kept as ``results/bench/bench_learning.log``): the printed table, cells as printed."""
@@ -849,6 +861,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "adapt_seeds": block_adapt_seeds,
     "adapt_seeds_g_v": block_adapt_seeds_g_v,
     "adapt_seeds_median": block_adapt_seeds_median,
+    "online_cost": block_online_cost,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
