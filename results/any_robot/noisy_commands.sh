@@ -31,3 +31,12 @@ python train/reach.py $N predictor=analytic name=s12_panda_noisy_analytic_p240
 python train/reach.py $N g_v=projective h=inertial name=s12_panda_noisy_structured_p240
 cp runs/reach/s12_panda_noisy_analytic_p240/metrics.json results/any_robot/panda/reach_noisy_analytic_p240.json
 cp runs/reach/s12_panda_noisy_structured_p240/metrics.json results/any_robot/panda/reach_noisy_structured_p240.json
+# session 16: the Panda's learned models under the noise at today's defaults (g_v learned online),
+# learned for 10 s instead of 5, or with a 0.1 s smoothing window for the learn stage's qdd targets
+N="robot=panda sim=noisy agent=noisy goal.n_random=20 figures=false progress=false g_v=projective h=inertial"
+python train/reach.py $N learn.duration=10 name=pd_dur10
+python train/reach.py $N learn.qdd_window=0.1 name=pd_w10
+for n in dur10 w10; do
+  cp runs/reach/pd_$n/metrics.json results/any_robot/panda/reach_noisy_structured_g_$n.json
+  cp runs/reach/pd_$n/learn/metrics.json results/any_robot/panda/learn_noisy_structured_g_$n.json
+done
