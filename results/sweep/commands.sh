@@ -10,15 +10,22 @@
 # with g_v fixed (the default when it ran: online.learn_g_v=false), once at today's default.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
+keep_paper() {  # keep_paper <sweep name> <results folder>: each job's metrics.json, config.yaml, stages' metrics, the log
+  local src="runs/paper/$1" out="results/sweep/$2" j d st
+  for j in "$src"/predictor=*; do
+    d="$out/$(basename "$j")"
+    mkdir -p "$d"
+    cp "$j/metrics.json" "$j/config.yaml" "$d/"
+    for st in learn perceive reach_joint reach_image; do cp "$j/$st/metrics.json" "$d/${st}_metrics.json"; done
+  done
+  cp "$src/sweep.log" "$out/sweep.log"
+}
 python train/paper.py -m predictor=mlp,gp,lwpr seed=0,1,2,3,4 figures=false progress=false name=s12_paper5
-src=runs/paper/s12_paper5 out=results/sweep/paper_seeds
-for j in "$src"/predictor=*; do
-  d="$out/$(basename "$j")"
-  mkdir -p "$d"
-  cp "$j/metrics.json" "$j/config.yaml" "$d/"
-  for st in learn perceive reach_joint reach_image; do cp "$j/$st/metrics.json" "$d/${st}_metrics.json"; done
-done
-cp "$src/sweep.log" "$out/sweep.log"
+keep_paper s12_paper5 paper_seeds
+# the mlp and gp jobs again through Ray (launcher=ray: a local Ray, one CPU per job; session 16),
+# to compare with the default launcher's, job by job (README table paper_seeds_ray)
+python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false launcher=ray name=s16_paper5_ray
+keep_paper s16_paper5_ray paper_seeds_ray
 
 keep_adapt() {  # keep_adapt <sweep name> <results folder>: each job's metrics.json, config.yaml, the log
   local src="runs/adapt/$1" out="results/sweep/$2" j d

@@ -244,6 +244,35 @@ def _seed_jobs(res: Results, folder: str) -> list[tuple[str, list[tuple[int, str
     return [(k, sorted(jobs[k])) for k in sorted(jobs, key=lambda k: order.index(k) if k in order else 9)]
 
 
+#: the files of a paper job that are compared between two launchers (the job's own and its stages')
+PAPER_JOB_FILES = ("metrics.json", "learn_metrics.json", "perceive_metrics.json", "reach_joint_metrics.json",
+                   "reach_image_metrics.json")
+
+
+def block_paper_seeds_ray(res: Results) -> str:
+    """The paper sweep through ``launcher=ray`` (``results/sweep/paper_seeds_ray/``) against the
+    default launcher's (``results/sweep/paper_seeds/``), job by job: the numbers of every kept
+    metrics file (lists element by element) but the wall times, how many differ, and which."""
+    rows = []
+    for kind, runs in _seed_jobs(res, "sweep/paper_seeds_ray"):
+        for seed, d in runs:
+            other = d.replace("sweep/paper_seeds_ray/", "sweep/paper_seeds/")
+            n, n_diff, diff = 0, 0, []
+            for f in PAPER_JOB_FILES:
+                a, b = res.json(f"{d}/{f}"), res.json(f"{other}/{f}")
+                for k, v in a.items():
+                    if k == "wall_time_s" or k not in b:
+                        continue
+                    va, vb = (v, b[k]) if isinstance(v, list) else ([v], [b[k]])
+                    nums = [(x, y) for x, y in zip(va, vb) if isinstance(x, (int, float)) and not isinstance(x, bool)]
+                    n += len(nums)
+                    n_diff += sum(x != y for x, y in nums) + abs(len(va) - len(vb))
+                    if any(x != y for x, y in nums) or len(va) != len(vb):
+                        diff.append(f"`{f.replace('_metrics.json', '').replace('.json', '')}.{k}`")
+            rows.append([kind, str(seed), str(n), str(n_diff), ", ".join(diff) or "-"])
+    return markdown(["predictor", "seed", "numbers compared", "numbers that differ", "keys that differ"], rows)
+
+
 def _columns_table(cols: list[tuple[str, list[str]]], names: list[str]) -> str:
     """A table with one row per quantity (``names``) and one column per ``(label, cells)``."""
     return markdown([""] + [c[0] for c in cols], [[n] + [c[1][k] for c in cols] for k, n in enumerate(names)])
@@ -862,6 +891,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "adapt_seeds_g_v": block_adapt_seeds_g_v,
     "adapt_seeds_median": block_adapt_seeds_median,
     "online_cost": block_online_cost,
+    "paper_seeds_ray": block_paper_seeds_ray,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
