@@ -26,6 +26,11 @@ keep_paper s12_paper5 paper_seeds
 # to compare with the default launcher's, job by job (README table paper_seeds_ray)
 python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false launcher=ray name=s16_paper5_ray
 keep_paper s16_paper5_ray paper_seeds_ray
+# and through submitit's local executor (launcher=slurm launcher.cluster=local: the SLURM path without
+# SLURM; the local executor starts all 10 jobs at once, array_parallelism is a SLURM setting)
+python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false launcher=slurm \
+  launcher.cluster=local launcher.array_parallelism=2 name=s16_paper5_submitit
+keep_paper s16_paper5_submitit paper_seeds_submitit
 
 keep_adapt() {  # keep_adapt <sweep name> <results folder>: each job's metrics.json, config.yaml, the log
   local src="runs/adapt/$1" out="results/sweep/$2" j d

@@ -91,3 +91,16 @@ def test_unknown_and_missing_blocks_are_reported():
                                  (float("inf"), "non-finite"), (None, "-"), (2.5e5, "2.5e5")])
 def test_sig(v, s):
     assert rt.sig(v) == s
+
+
+def test_launcher_comparison_names_a_number_that_differs(results_copy):
+    """The Ray sweep's table (paper_seeds_ray): one result changed in one job's stage file shows
+    as a second differing number of that job, under its key; the other jobs are unchanged."""
+    f = results_copy / "sweep" / "paper_seeds_ray" / "predictor=gp,seed=3" / "perceive_metrics.json"
+    m = json.loads(f.read_text())
+    m["rmse_q"] = m["rmse_q"] * (1 + 1e-12)
+    f.write_text(json.dumps(m))
+    table = rt.block_paper_seeds_ray(rt.Results(results_copy))
+    row = [r for r in table.splitlines() if r.startswith("| gp | 3 |")][0]
+    assert "| 2 |" in row and "`perceive.rmse_q`" in row and "`metrics.reach_joint_n`" in row
+    assert sum("| 1 | `metrics.reach_joint_n` |" in r for r in table.splitlines()) == 9

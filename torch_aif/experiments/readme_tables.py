@@ -251,12 +251,23 @@ PAPER_JOB_FILES = ("metrics.json", "learn_metrics.json", "perceive_metrics.json"
 
 def block_paper_seeds_ray(res: Results) -> str:
     """The paper sweep through ``launcher=ray`` (``results/sweep/paper_seeds_ray/``) against the
-    default launcher's (``results/sweep/paper_seeds/``), job by job: the numbers of every kept
-    metrics file (lists element by element) but the wall times, how many differ, and which."""
+    default launcher's (:func:`_launcher_comparison`)."""
+    return _launcher_comparison(res, "sweep/paper_seeds_ray")
+
+
+def block_paper_seeds_submitit(res: Results) -> str:
+    """The same through ``launcher=slurm launcher.cluster=local`` (submitit's local executor)."""
+    return _launcher_comparison(res, "sweep/paper_seeds_submitit")
+
+
+def _launcher_comparison(res: Results, folder: str) -> str:
+    """The paper sweep's jobs kept in ``results/<folder>/`` against the default launcher's
+    (``results/sweep/paper_seeds/``), job by job: the numbers of every kept metrics file (lists
+    element by element) but the wall times, how many differ, and under which keys."""
     rows = []
-    for kind, runs in _seed_jobs(res, "sweep/paper_seeds_ray"):
+    for kind, runs in _seed_jobs(res, folder):
         for seed, d in runs:
-            other = d.replace("sweep/paper_seeds_ray/", "sweep/paper_seeds/")
+            other = d.replace(f"{folder}/", "sweep/paper_seeds/")
             n, n_diff, diff = 0, 0, []
             for f in PAPER_JOB_FILES:
                 a, b = res.json(f"{d}/{f}"), res.json(f"{other}/{f}")
@@ -892,6 +903,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "adapt_seeds_median": block_adapt_seeds_median,
     "online_cost": block_online_cost,
     "paper_seeds_ray": block_paper_seeds_ray,
+    "paper_seeds_submitit": block_paper_seeds_submitit,
     "any_robot": block_any_robot,
     "any_robot_learned": block_any_robot_learned,
     "any_robot_structured": block_any_robot_structured,
