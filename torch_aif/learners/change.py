@@ -19,8 +19,8 @@ Page-Hinkley / CUSUM-type mean-shift detector; it needs no model of the change.
 
 ``statistic="median"`` uses the medians of the two instead of their means (the baseline's over its
 last ``max_baseline`` updates). A mean reads a burst of one or two updates as a change: on the
-3-DOF skew arm the GP's first samples of each new move had errors ~1e3 times the held goal's, and
-the mean over 0.5 s declared a "change" there, after which the learner forgot its samples
+3-DOF skew arm the GP's recent error went from ~1e-3 while a goal was held to ~1e3 after a new
+goal, and the mean over 0.5 s declared a "change" there, after which the learner forgot its samples
 (``results/any_robot/arm3dof/adapt_gp_g_v_online_h_err.json``). A median moves only when more than
 half of the window's updates do, as after a payload, whose error is in every sample. (On that
 3-DOF run it fired at the same move too, 0.1 s later: those errors lasted longer.) Measured
