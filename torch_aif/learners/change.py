@@ -31,6 +31,7 @@ before the payload), so the mean is the default.
 from __future__ import annotations
 
 import math
+from statistics import median
 
 
 class ChangeDetector:
@@ -86,7 +87,7 @@ class ChangeDetector:
         if self.base_n < self.min_baseline or len(self.recent) < self.window:
             return False
         if self.statistic == "median":
-            short, base = _median(self.recent), _median(self.base_vals)
+            short, base = median(self.recent), median(self.base_vals)
         else:
             short, base = sum(self.recent) / len(self.recent), self.base_sum / self.base_n
         if short > self.factor * base:
@@ -105,10 +106,3 @@ class ChangeDetector:
         self.base_vals = list(d.get("base_vals", []))
         self.base_sum, self.base_n = float(d["base_sum"]), int(d["base_n"])
         self.wait, self.n_changes = int(d["wait"]), int(d["n_changes"])
-
-
-def _median(vals: list) -> float:
-    """The median of a non-empty list (the mean of the two middle values for an even count)."""
-    v = sorted(vals)
-    k = len(v) // 2
-    return v[k] if len(v) % 2 else 0.5 * (v[k - 1] + v[k])

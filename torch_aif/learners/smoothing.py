@@ -135,22 +135,26 @@ class WindowedAcceleration:
         if self.hampel > 0 and self.glitch == "drop":
             glitch = torch.zeros_like(keep)
             for sig in (q, qd):                                      # (N, *B, n)
-                med = sig.median(0).values
-                dev = (sig - med).abs()
-                scale = 1.4826 * dev.median(0).values
-                glitch = glitch | (dev > self.hampel * scale + 1e-12).any(0).any(-1)
+                glitch = glitch | self._hampel_outliers(sig)[1].any(0).any(-1)
             self.n_glitch_dropped += int((glitch & keep).sum())
             keep = keep & ~glitch
         keep = keep.reshape(-1)
         x = torch.cat([tau_bar, q_c, qd_c], -1).reshape(-1, 3 * n)[keep]
         return x, qdd.reshape(-1, n)[keep]
 
-    def _replace_outliers(self, sig: torch.Tensor) -> torch.Tensor:
-        """``sig (N, *B, n)`` with each reading beyond ``hampel`` robust sigmas of its window's
-        median replaced by that median (the Hampel filter)."""
+    def _hampel_outliers(self, sig: torch.Tensor):
+        """The Hampel identifier on ``sig (N, *B, n)``: ``(median (*B, n), bad (N, *B, n))``, a
+        reading bad when it lies more than ``hampel`` robust sigmas (``1.4826 MAD``) from the
+        window's median."""
         med = sig.median(0).values
         dev = (sig - med).abs()
-        bad = dev > self.hampel * 1.4826 * dev.median(0).values + 1e-12
+        scale = 1.4826 * dev.median(0).values
+        return med, dev > self.hampel * scale + 1e-12
+
+    def _replace_outliers(self, sig: torch.Tensor) -> torch.Tensor:
+        """``sig (N, *B, n)`` with each reading the Hampel identifier flags replaced by its
+        window's median (the Hampel filter)."""
+        med, bad = self._hampel_outliers(sig)
         self.n_glitch_replaced += int(bad.sum())
         return torch.where(bad, med.expand_as(sig), sig)
 
