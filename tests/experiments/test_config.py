@@ -83,7 +83,7 @@ BAD = [
     ("adapt", ["online.readout_ridge=0"], "online.readout_ridge", "> 0"),
     ("learn", ["dtype=float16"], "dtype", "one of"),
     ("reach", ["agent_backend=jit"], "agent_backend", "one of"),
-    ("reach", ["predictor=gp", "agent_backend=inductor"], "agent_backend", "g_v.kind=gp"),
+    ("reach", ["predictor=lwpr", "agent_backend=inductor"], "agent_backend", "g_v.kind=lwpr"),
     ("learn", ["learn.oscillator.options.b=1"], "learn.oscillator.options.b", "+"),
     ("learn", ["+learn.oscillator.options.zeta=1"], "learn.oscillator.options.zeta", "unknown option"),
     ("learn", ["+learn.oscillator.rule.speed=1"], "learn.oscillator.rule.speed", "unknown option"),

@@ -263,6 +263,36 @@ def test_inplace_learning_and_new_parameters_are_seen():
 
 
 @pytest.mark.slow
+def test_gp_predictors_trace_and_keep_matching_while_the_support_set_changes():
+    # the GP's prediction cache is fixed-capacity buffers written in place (weight 0 beyond the
+    # support), so its forward traces; insertions between steps change n_support and the cache
+    # values, never a shape: the same graph keeps giving the eager agent's numbers
+    from torch_aif.learners import make_predictor
+    torch.manual_seed(0)
+    g_v = make_predictor("gp", 2, 2, max_support=40, warmup=20, refit_first=10).double()
+    h = make_predictor("gp", 6, 2, max_support=40, warmup=20, refit_first=10).double()
+    x2, x6 = torch.randn(30, 2, dtype=torch.float64), torch.randn(30, 6, dtype=torch.float64)
+    g_v.update(x2, torch.sin(x2))
+    h.update(x6, torch.tanh(x6[:, :2]))
+    m0 = (int(g_v.n_support), int(h.n_support))
+    assert 0 < m0[0] < 40 and 0 < m0[1] < 40
+    cfg = AgentConfig(torque_limit=[2.0, 2.0])
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    for ag in (eager, fast):
+        ag.reset(torch.full((3, 2), 0.2, dtype=torch.float64))
+        ag.set_goal(q_star=torch.tensor([0.1, -0.1], dtype=torch.float64))
+    obs = _observations((3,), torch.float64, 4, seed=7)
+    _one_thread(_steps_match, eager, fast, obs[:2])
+    y2, y6 = torch.randn(30, 2, dtype=torch.float64), torch.randn(30, 6, dtype=torch.float64)
+    g_v.update(y2, torch.sin(y2) + 0.3)
+    h.update(y6, torch.tanh(y6[:, :2]) - 0.2)
+    assert (int(g_v.n_support), int(h.n_support)) != m0
+    _one_thread(_steps_match, eager, fast, obs[2:])
+    assert len(fast._graphs) == 1
+
+
+@pytest.mark.slow
 def test_noncontiguous_observation_and_large_batch_blas_path():
     # batch 12 > small_gemm_rows: the products stay BLAS calls; a transposed (non-contiguous)
     # observation has other strides, which are part of the key (Inductor's size asserts are off)

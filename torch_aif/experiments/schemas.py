@@ -500,7 +500,7 @@ class RunConfig:
         if self.agent_backend == "inductor":
             for which in ("g_v", "h"):
                 kind = getattr(self, which).kind
-                if kind in ("gp", "lwpr"):
+                if kind == "lwpr":
                     raise ConfigError(
                         f"{prefix}agent_backend: 'inductor' cannot trace {which}.kind={kind} "
                         f"(it branches on tensor values); use agent_backend=dynamo or eager")

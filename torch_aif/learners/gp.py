@@ -20,7 +20,11 @@ FAST PATH
 ---------
 ``forward`` is the cached posterior mean only: ``alpha`` and the lengthscale-scaled support points
 are cached after every change of the support set, hyper-parameters or normalisers, and the
-kernel is evaluated with plain torch ops (no GPyTorch call, no linear solve), so a forward +
+kernel is evaluated with plain torch ops (no GPyTorch call, no linear solve). The cache is a set
+of buffers of the full capacity ``max_support`` (weight 0 in the unused slots), written in place,
+so nothing in ``forward`` depends on the value of ``n_support``: ``FastAgent``'s traced
+(inductor) step takes the buffers as graph inputs and stays valid while the set changes. A
+forward +
 Jacobian at batch 1 costs under a millisecond (see ``bench/bench_gp.py``) instead of GPyTorch's
 default predictive path (~100 ms at m = 1000). It is evaluated in float64 whatever the input
 dtype (output cast back): with a small noise ``alpha`` is large with both signs and a float32
@@ -108,6 +112,8 @@ REFIT_ERRORS = (NotPSDError, NanError, torch.linalg.LinAlgError)
 
 _KERNELS = ("rbf", "matern52")
 _EVICTIONS = ("loo", "fifo")
+#: buffers kept in float64 whatever the module dtype (the factor and the prediction cache)
+_FLOAT64_BUFFERS = ("L", "v", "pred_mu_x", "pred_w", "pred_z", "pred_c", "pred_mu_y")
 #: max. elements of one (d_out, rows, m, d_in) difference tensor in the kernel evaluation
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -324,7 +330,14 @@ class GPPredictor(Predictor):
         # float64 whatever the module dtype (kept by _apply): L = chol(K + s^2 I), v = L^-1 y
         self.register_buffer("L", torch.eye(cap, dtype=torch.float64).repeat(d_out, 1, 1))
         self.register_buffer("v", torch.zeros(d_out, cap, dtype=torch.float64))
-        self._cache: dict = {}
+        # prediction cache of the fast path (_build_pred_cache): fixed capacity, zero weights
+        # beyond the support, so the forward has no value-dependent shape and traces (FastAgent)
+        f64 = torch.float64
+        self.register_buffer("pred_mu_x", torch.zeros(d_in, dtype=f64), persistent=False)
+        self.register_buffer("pred_w", torch.ones(d_out, d_in, dtype=f64), persistent=False)
+        self.register_buffer("pred_z", torch.zeros(d_out, cap, d_in, dtype=f64), persistent=False)
+        self.register_buffer("pred_c", torch.zeros(d_out, cap, 1, dtype=f64), persistent=False)
+        self.register_buffer("pred_mu_y", torch.zeros(d_out, dtype=f64), persistent=False)
         # smallest leave-one-out variance of a member when the set is full (admission floor)
         self.register_buffer("var_floor", torch.zeros(d_out))
         # support points inserted before this insertion index are stale (forget_samples)
@@ -450,30 +463,32 @@ class GPPredictor(Predictor):
 
     def _build_pred_cache(self) -> None:
         """Snapshot for the fast path: ``mean(x) = sum_i c_i k((x - mu_x) * w, z_i) + mu_y`` with
-        ``w = 1 / (std_x l)`` (d_out, d_in), ``z = X_n / l`` (d_out, m, d_in),
-        ``c = s^2 std_y alpha`` (d_out, m, 1)."""
+        ``w = 1 / (std_x l)`` (d_out, d_in), ``z = X_n / l`` (d_out, max_support, d_in),
+        ``c = s^2 std_y alpha`` (d_out, max_support, 1), ``c_i = 0`` for the unused slots
+        ``i >= m``. Written in place into the ``pred_*`` buffers: the forward reads the whole
+        capacity whatever ``m`` is, so a traced agent step (FastAgent's inductor backend, where
+        buffers are graph inputs) stays valid as the support set changes online."""
         with torch.no_grad():
             m = int(self.n_support)
             w = self._w
-            self._cache = {
-                "mu_x": w["x_mu"],
-                "w": 1.0 / (w["x_std"][None, :] * w["ls"]),
-                "z": w["z"][:, :m].clone(),
-                "c": (w["s2"][:, None] * w["y_std"][:, None] * self._alpha64())[..., None],
-                "mu_y": w["y_mu"],
-            }
+            self.pred_mu_x.copy_(w["x_mu"])
+            self.pred_w.copy_(1.0 / (w["x_std"][None, :] * w["ls"]))
+            self.pred_z.copy_(w["z"])
+            self.pred_c.zero_()
+            self.pred_c[:, :m, 0] = w["s2"][:, None] * w["y_std"][:, None] * self._alpha64()
+            self.pred_mu_y.copy_(w["y_mu"])
 
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         """Cached posterior mean, ``x (N, d_in) -> (N, d_out)`` in ``x``'s dtype.
 
         Evaluated in float64 whatever the input dtype: with a small noise the weights ``c`` are
         large and of both signs, and a float32 sum ``k^T c`` loses ~1e-2 (measured); the casts are
-        differentiable, so derivatives flow as usual."""
-        c = self._cache
+        differentiable, so derivatives flow as usual. The kernel runs over all ``max_support``
+        slots (the unused ones have weight 0): no branch or shape depends on ``n_support``."""
         x64 = x.to(torch.float64)
-        xs = (x64 - c["mu_x"])[None] * c["w"][:, None, :]  # (d_out, N, d_in)
-        k = ard_kernel(xs, c["z"], self.kernel)  # (d_out, N, m)
-        y = torch.bmm(k, c["c"])[..., 0].T + c["mu_y"]  # (N, d_out)
+        xs = (x64 - self.pred_mu_x)[None] * self.pred_w[:, None, :]  # (d_out, N, d_in)
+        k = ard_kernel(xs, self.pred_z, self.kernel)  # (d_out, N, max_support)
+        y = torch.bmm(k, self.pred_c)[..., 0].T + self.pred_mu_y  # (N, d_out)
         return y.to(x.dtype)
 
     def _predict64(self, xn: torch.Tensor):
@@ -764,9 +779,9 @@ class GPPredictor(Predictor):
     # ------------------------------------------------------------------ module plumbing
     def _apply(self, fn, *args, **kwargs):
         super()._apply(fn, *args, **kwargs)
-        if self.L.dtype != torch.float64:  # e.g. .float(): L and v stay float64, recomputed
-            self.L = self.L.to(torch.float64)
-            self.v = self.v.to(torch.float64)
+        if self.L.dtype != torch.float64:  # e.g. .float(): the float64 state stays float64, recomputed
+            for name in _FLOAT64_BUFFERS:
+                setattr(self, name, getattr(self, name).to(torch.float64))
             self.recompute()
         else:
             self._sync()
