@@ -2,6 +2,9 @@
 
 Models: 2-layer 64-unit tanh MLPs, ``g_v`` (n -> 2) and ``h`` (3n -> n), float32 (issue 4,
 "Benchmark"), for each ``n`` in ``--joints`` (default 2 and 7: the default arm and a Panda); or,
+``--h gp``, both ``g_v`` and ``h`` Gaussian processes (:class:`~torch_aif.learners.GPPredictor`,
+their support sets filled to ``--gp-support`` points from those same MLPs' values at random
+inputs, the paper's other learner), or
 ``--h inertial``, ``h`` = :class:`~torch_aif.learners.InertialPredictor` (its prior body) of each
 arm in ``--robots`` (zoo names or URDF paths; ``g_v`` stays the MLP), or ``--h analytic``, the
 arm's own forward dynamics (:class:`~torch_aif.learners.analytic.AnalyticDynamics`). The step is the library's: :class:`ActiveInferenceAgent` (eager, readable path)
@@ -25,6 +28,7 @@ Variant ``eager_autograd_belief``: the eager agent with ``h``'s input VJP hidden
 
     python bench/bench_agent.py                       # eager vs compiled, batch 1 + sweep
     python bench/bench_agent.py --variants eager,compiled,inductor_blas,dynamo,skip_guards --batches ''
+    python bench/bench_agent.py --h mlp,gp --joints 2 --batches ''   # GP models beside the MLPs, batch 1
     python bench/bench_agent.py --h inertial --variants eager,eager_autograd --batches 32 --threads 1 --sweep-all
     python bench/bench_agent.py --h inertial --variants eager,eager_autograd_belief --batches 32 --threads 1 --sweep-all
 """
@@ -53,6 +57,21 @@ def tanh_mlp(d_in, d_out, hidden=64, seed=0):
     for p in net.parameters():
         p.requires_grad_(False)
     return net
+
+
+def gp_like(net: nn.Module, d_in: int, d_out: int, support: int, seed: int = 0):
+    """A :class:`GPPredictor` with ``support`` points taken from ``net``'s values at standard
+    normal inputs (``var_threshold=0``: every sample is admitted until the set is full)."""
+    from torch_aif.learners import GPPredictor
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(support, d_in, generator=gen)
+    gp = GPPredictor(d_in, d_out, max_support=support, var_threshold=0.0, warmup=support,
+                     refit_first=support)
+    with torch.no_grad():
+        gp.update(x, net(x))
+    if int(gp.n_support) != support:
+        raise RuntimeError(f"gp_like: support set holds {int(gp.n_support)} of {support} points")
+    return gp
 
 
 def make_agent(variant: str, g_v, h, cfg: AgentConfig):
@@ -129,7 +148,10 @@ def main(argv=None):
     ap.add_argument("--jvp", default="reverse", choices=("forward", "reverse"))
     ap.add_argument("--joints", default="2,7",
                     help="joint counts n for the batch-1 table (the sweep uses the first; --h mlp)")
-    ap.add_argument("--h", default="mlp", choices=("mlp", "inertial", "analytic"), help="the dynamics model h")
+    ap.add_argument("--h", default="mlp",
+                    help="comma list of models: mlp (g_v, h MLPs), gp (g_v, h GPs), inertial, "
+                         "analytic (h of each robot; g_v the MLP); mlp/gp rows per --joints")
+    ap.add_argument("--gp-support", type=int, default=500, help="support points of each GP (--h gp)")
     ap.add_argument("--robots", default="tests/assets/arm3dof_skew.urdf,ur5,panda",
                     help="arms for --h inertial / analytic (zoo names or URDF paths), in place of --joints")
     ap.add_argument("--sweep-all", action="store_true",
@@ -144,42 +166,56 @@ def main(argv=None):
         torch._inductor.config.force_disable_caches = True
 
     joints = [int(n) for n in args.joints.split(",") if n]
-    keys = joints if args.h == "mlp" else [r for r in args.robots.split(",") if r]
+    kinds = [k for k in args.h.split(",") if k]
+    for kind in kinds:
+        if kind not in ("mlp", "gp", "inertial", "analytic"):
+            raise SystemExit(f"--h: unknown model {kind!r}; choose from mlp, gp, inertial, analytic")
+    robots = [r for r in args.robots.split(",") if r]
+    # a row per (model, n) for mlp/gp and per (model, robot) for inertial/analytic
+    keys = [(kind, x) for kind in kinds for x in (joints if kind in ("mlp", "gp") else robots)]
     arms = {}
 
     def models(key):
-        """``(g_v, h, cfg, q_star, n)`` of a table row: ``key`` is ``n`` (``--h mlp``) or a robot."""
-        if args.h == "mlp":
-            n = key
+        """``(g_v, h, cfg, q_star, n)`` of a table row, ``key = (model, n or robot)``."""
+        kind, x = key
+        if kind in ("mlp", "gp"):
+            n = x
             h = tanh_mlp(3 * n, n, seed=1)
+            g_v = tanh_mlp(n, 2, seed=0)
+            if kind == "gp":
+                g_v = gp_like(g_v, n, 2, args.gp_support, seed=0)
+                h = gp_like(h, 3 * n, n, args.gp_support, seed=1)
         else:
-            if key not in arms:
-                arms[key] = load_arm(key)
-            n = arms[key].n_dof
-            h = InertialPredictor(arms[key]) if args.h == "inertial" else AnalyticDynamics(arms[key])
-        g_v = tanh_mlp(n, 2, seed=0)
+            if x not in arms:
+                arms[x] = load_arm(x)
+            n = arms[x].n_dof
+            h = InertialPredictor(arms[x]) if kind == "inertial" else AnalyticDynamics(arms[x])
+            g_v = tanh_mlp(n, 2, seed=0)
         cfg = AgentConfig(torque_limit=[5.0] * n, jvp=args.jvp)
         q_star = torch.tensor([0.1 if j % 2 == 0 else -0.1 for j in range(n)])
         return g_v, h, cfg, q_star, n
 
     def label(key):
-        return str(key) if args.h == "mlp" else os.path.splitext(os.path.basename(key))[0]
+        kind, x = key
+        return f"{kind} {x if kind in ('mlp', 'gp') else os.path.splitext(os.path.basename(x))[0]}"
 
     import sys
     print("$ python bench/bench_agent.py " + " ".join(sys.argv[1:] if argv is None else argv))
     print(f"torch {torch.__version__}, {os.cpu_count()} CPU cores, float32, jvp={args.jvp}, "
           f"batch-1 threads={args.threads1}, sweep threads={threads}, "
           f"{'cold compiles' if args.cold else 'Inductor cache as found'}, load avg {load()}")
-    h_desc = {"mlp": "h 3n-64-64-n tanh", "inertial": "h InertialPredictor (prior body) of the robot",
-              "analytic": "h AnalyticDynamics (the robot's own forward dynamics)"}[args.h]
-    print(f"models: g_v n-64-64-2 tanh, {h_desc}; config: attractor joint goal, direct "
-          "Gauss-Newton action, torque limit 5 N m")
+    desc = {"mlp": "mlp: g_v n-64-64-2 tanh, h 3n-64-64-n tanh",
+            "gp": f"gp: g_v, h GPPredictor (RBF, {args.gp_support} support points each) fit to the mlp's functions",
+            "inertial": "inertial: g_v the mlp's, h InertialPredictor (prior body) of the robot",
+            "analytic": "analytic: g_v the mlp's, h AnalyticDynamics (the robot's own forward dynamics)"}
+    print("models: " + "; ".join(desc[k] for k in kinds))
+    print("config: attractor joint goal, direct Gauss-Newton action, torque limit 5 N m")
 
     agents, compile_s, dims = {}, {}, {}
     torch.set_num_threads(args.threads1)
     print("\n== batch 1, control loop (observation in, action out, every step) ==")
     print(f"medians of {args.repeats} interleaved repeats of {args.steps1} steps; 'best' = fastest repeat")
-    print(f"{'variant':21s} {'model':>14s} {'n':>3s} {'compile s':>9s} {'wall us/step':>13s} "
+    print(f"{'variant':21s} {'model':>22s} {'n':>3s} {'compile s':>9s} {'wall us/step':>13s} "
           f"{'cpu us/step':>12s} {'best us':>9s}")
     cells = [(v, k) for k in keys for v in variants]
     goals = {}
@@ -208,14 +244,14 @@ def main(argv=None):
         ratio = f"x{base / wall:.2f} vs {variants[0]}"
         if k != keys[0] and (v, keys[0]) in walls:
             ratio += f", {wall / walls[v, keys[0]]:.2f}x its {label(keys[0])} time"
-        print(f"{v:21s} {label(k):>14s} {dims[k]:3d} {compile_s[v, k]:9.1f} {wall * 1e6:13.1f} "
+        print(f"{v:21s} {label(k):>22s} {dims[k]:3d} {compile_s[v, k]:9.1f} {wall * 1e6:13.1f} "
               f"{cpu * 1e6:12.1f} {best * 1e6:9.1f}  {ratio}", flush=True)
     print(f"load avg {load()}")
 
     if batches:
         torch.set_num_threads(threads)
         print(f"\n== throughput, {threads} threads (agent-steps/s = batch * steps / wall time) ==")
-        print(f"{'variant':21s} {'model':>14s} {'batch':>6s} {'compile s':>9s} {'ms/step':>9s} "
+        print(f"{'variant':21s} {'model':>22s} {'batch':>6s} {'compile s':>9s} {'ms/step':>9s} "
               f"{'agent-steps/s':>14s} {'agent-steps/cpu-s':>18s}")
         for k in (keys if args.sweep_all else keys[:1]):
             n = dims[k]
@@ -235,7 +271,7 @@ def main(argv=None):
                     wall, cpu, _ = timed(lambda: control_loop(ag, B, steps, n), args.repeats)
                     walls[v] = wall
                     ratio = f"x{walls[sweep_variants[0]] / wall:.2f} vs {sweep_variants[0]}"
-                    print(f"{v:21s} {label(k):>14s} {B:6d} {c:9.1f} {wall * 1e3:9.3f} {B / wall:14.3e} "
+                    print(f"{v:21s} {label(k):>22s} {B:6d} {c:9.1f} {wall * 1e3:9.3f} {B / wall:14.3e} "
                           f"{B / cpu:18.3e}  {ratio}", flush=True)
         print(f"load avg {load()}")
 

@@ -9,7 +9,7 @@ defaults:
   - _self_
 name: default
 threads: 1          # small tensors: intra-op threads only add latency (0 = torch default)
-agent_backend: eager  # eager | inductor | dynamo: the agent step compiled by FastAgent (same numbers; lwpr: dynamo)
+agent_backend: eager  # eager | inductor | dynamo: the agent step compiled by FastAgent (same numbers; lwpr: dynamo) | auto: inductor for mlp/gp models
 learn:                  # used when the models are learned in this run (no pretrained=...)
   duration: 5.0
   batch: 32

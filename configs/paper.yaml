@@ -10,7 +10,7 @@ defaults:
   - _self_
 name: default
 threads: 1          # small tensors: intra-op threads only add latency (0 = torch default)
-agent_backend: eager  # eager | inductor | dynamo: the agent step compiled by FastAgent (same numbers; lwpr: dynamo)
+agent_backend: auto  # auto: the agent step compiled by FastAgent (inductor) for mlp/gp models, else eager | eager | inductor | dynamo (same numbers; lwpr: dynamo)
 learn:
   duration: 5.0         # 32 arms x 5 s = 160 arm-seconds, 16k samples per model
   batch: 32

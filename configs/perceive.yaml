@@ -12,7 +12,7 @@ defaults:
   - _self_
 name: default
 threads: 1          # small tensors: intra-op threads only add latency (0 = torch default)
-agent_backend: eager  # eager | inductor | dynamo: the agent step compiled by FastAgent (same numbers; lwpr: dynamo)
+agent_backend: eager  # eager | inductor | dynamo: the agent step compiled by FastAgent (same numbers; lwpr: dynamo) | auto: inductor for mlp/gp models
 oscillator:
   seed_offset: 500    # other oscillator seeds than the learning stream
 log_period: 0.002

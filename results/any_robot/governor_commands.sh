@@ -9,6 +9,8 @@
 # Runs go to runs/ (ignored); a run directory that exists is resumed (a finished run is not
 # re-run): delete runs/*/s10_* to start afresh. ~5-20 min per run on 2 cores.
 set -euo pipefail
+# agent_backend=eager: these runs were made with the eager agent, paper's default before
+# agent_backend=auto (session 17); pinned so that the commands regenerate the committed numbers
 cd "$(dirname "$0")/../.."
 GOV="+learn.oscillator.rule.max_speed=1.0 +oscillator.rule.max_speed=1.0"
 source results/any_robot/common.sh
@@ -28,12 +30,12 @@ cp runs/perceive/s10_ur5_gov_analytic/metrics.json results/any_robot/ur5/perceiv
 # the paper protocol with the structured learners (cf. paper_structured*.json)
 for robot in ur5 panda arm3dof; do
   RO=$(robot_override $robot)
-  python train/paper.py $RO g_v=projective h=inertial $GOV progress=false name=s10_${robot}_structured_gov
+  python train/paper.py agent_backend=eager $RO g_v=projective h=inertial $GOV progress=false name=s10_${robot}_structured_gov
   copy s10_${robot}_structured_gov $robot structured_gov
 done
 # the default arm with the GP and the MLP (cf. the paper table's rows)
 for kind in gp mlp; do
-  python train/paper.py predictor=$kind $GOV progress=false name=s10_default_${kind}_gov
+  python train/paper.py agent_backend=eager predictor=$kind $GOV progress=false name=s10_default_${kind}_gov
   copy s10_default_${kind}_gov default ${kind}_gov
 done
 python train/readme_tables.py

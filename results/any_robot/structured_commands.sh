@@ -8,15 +8,17 @@
 # the metrics of the whole run and of its stages are copied here. ~5-10 min per run on 2 cores.
 # A run directory that exists is resumed (a finished run is not re-run): delete runs/paper/s9_* to start afresh.
 set -euo pipefail
+# agent_backend=eager: these runs were made with the eager agent, paper's default before
+# agent_backend=auto (session 17); pinned so that the commands regenerate the committed numbers
 cd "$(dirname "$0")/../.."
 source results/any_robot/common.sh
 for robot in default arm3dof ur5 panda; do
   RO=$(robot_override $robot)
-  python train/paper.py $RO g_v=projective h=inertial progress=false name=s9_${robot}_structured
+  python train/paper.py agent_backend=eager $RO g_v=projective h=inertial progress=false name=s9_${robot}_structured
   copy s9_${robot}_structured $robot structured
 done
 for robot in ur5 panda; do
-  python train/paper.py robot=$robot predictor=mlp h=inertial progress=false name=s9_${robot}_mlp_inertial
+  python train/paper.py agent_backend=eager robot=$robot predictor=mlp h=inertial progress=false name=s9_${robot}_mlp_inertial
   copy s9_${robot}_mlp_inertial $robot mlpinertial
 done
 # Noisy sensors per robot: results/any_robot/noisy_commands.sh (session 11, with the goal's speed cap)

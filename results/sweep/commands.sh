@@ -9,6 +9,8 @@
 # adapt: a 0.5 kg payload at 5 s of 25 s, models learned in each job, seeds 0-2, mlp and gp; once
 # with g_v fixed (the default when it ran: online.learn_g_v=false), once at today's default.
 set -euo pipefail
+# agent_backend=eager: these runs were made with the eager agent, paper's default before
+# agent_backend=auto (session 17); pinned so that the commands regenerate the committed numbers
 cd "$(dirname "$0")/../.."
 keep_paper() {  # keep_paper <sweep name> <results folder>: each job's metrics.json, config.yaml, stages' metrics, the log
   local src="runs/paper/$1" out="results/sweep/$2" j d st
@@ -20,15 +22,15 @@ keep_paper() {  # keep_paper <sweep name> <results folder>: each job's metrics.j
   done
   cp "$src/sweep.log" "$out/sweep.log"
 }
-python train/paper.py -m predictor=mlp,gp,lwpr seed=0,1,2,3,4 figures=false progress=false name=s12_paper5
+python train/paper.py -m agent_backend=eager predictor=mlp,gp,lwpr seed=0,1,2,3,4 figures=false progress=false name=s12_paper5
 keep_paper s12_paper5 paper_seeds
 # the mlp and gp jobs again through Ray (launcher=ray: a local Ray, one CPU per job; session 16),
 # to compare with the default launcher's, job by job (README table paper_seeds_ray)
-python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false launcher=ray name=s16_paper5_ray
+python train/paper.py -m agent_backend=eager predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false launcher=ray name=s16_paper5_ray
 keep_paper s16_paper5_ray paper_seeds_ray
 # and through submitit's local executor (launcher=slurm launcher.cluster=local: the SLURM path without
 # SLURM; the local executor starts all 10 jobs at once, array_parallelism is a SLURM setting)
-python train/paper.py -m predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false launcher=slurm \
+python train/paper.py -m agent_backend=eager predictor=mlp,gp seed=0,1,2,3,4 figures=false progress=false launcher=slurm \
   launcher.cluster=local launcher.array_parallelism=2 name=s16_paper5_submitit
 keep_paper s16_paper5_submitit paper_seeds_submitit
 

@@ -214,6 +214,29 @@ def test_paper_tiny(tmp_path, learned):
     assert (m["reach_joint_n"], joint["n_goals"]) == (1, 2)
     assert m["reach_joint_success"] * m["reach_joint_n"] == joint["n_success"] - int(m["reach_fig6_success"])
     assert m["reach_image_n"] == 1
+    # paper's default agent_backend=auto compiles the agent step for the mlp (a C++ compiler here)
+    from torch_aif.experiments.build import cxx_compiler
+    assert m["agent_backend"] == ("inductor" if cxx_compiler() else "eager")
+    assert joint["agent_backend"] == m["agent_backend"]
+
+
+def test_agent_backend_auto_is_inductor_for_mlp_and_gp_models_only(monkeypatch, capsys):
+    from types import SimpleNamespace as NS
+    from torch_aif.experiments import build
+    monkeypatch.setattr(build, "cxx_compiler", lambda: "g++")
+
+    def cfg(g_v="mlp", h="mlp", backend="auto", device="cpu"):
+        return NS(agent_backend=backend, g_v=NS(kind=g_v), h=NS(kind=h), device=device)
+    assert build.resolve_agent_backend(cfg()) == "inductor"
+    assert build.resolve_agent_backend(cfg("gp", "gp")) == "inductor"
+    assert build.resolve_agent_backend(cfg("mlp", "lwpr")) == "eager"        # lwpr does not trace
+    assert build.resolve_agent_backend(cfg("projective", "inertial")) == "eager"
+    assert build.resolve_agent_backend(cfg(device="cuda")) == "eager"
+    for b in ("eager", "inductor", "dynamo"):                             # explicit: as given
+        assert build.resolve_agent_backend(cfg("lwpr", "lwpr", backend=b)) == b
+    monkeypatch.setattr(build, "cxx_compiler", lambda: None)
+    assert build.resolve_agent_backend(cfg()) == "eager"
+    assert "no C++ compiler" in capsys.readouterr().err
 
 
 @pytest.mark.slow

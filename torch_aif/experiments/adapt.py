@@ -22,7 +22,7 @@ import math
 import torch
 
 from . import figures
-from .build import (agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state,
+from .build import (agent_state, body_extras, build_agent, build_arm, resolve_agent_backend, build_sim, load_agent_state,
                     load_goal_state, torch_dtype)
 from .learn import make_online_h, obtain_models
 from .loop import StepLoop
@@ -54,7 +54,8 @@ def run_adapt(cfg, run_dir=None) -> dict:
     online = make_online_h(h, cfg.online, dt, arm, cfg.sim.noise.qd, g_v=g_v)
     sim = build_sim(cfg.sim, arm, camera, (1,), cfg.seed)
     obs = sim.reset(q0=home_posture(arm, cfg.goal_margin_fraction))
-    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend,
+    backend = resolve_agent_backend(cfg)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=backend,
                         camera=camera, scale=cfg.scale_to_body)
     run.save_body(arm, camera, **body_extras(agent))
     agent.reset(obs.q.clone())
@@ -159,7 +160,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
     before = [e < cfg.tolerance for t, e in gr if t <= cfg.attach_at]
     after = [e < cfg.tolerance for t, e in gr if t > cfg.attach_at]
     metrics = {
-        "experiment": "adapt", "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
+        "experiment": "adapt", "agent_backend": backend, "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
         "payload_mass": cfg.payload.mass, "attach_at_s": cfg.attach_at, "duration_s": total * dt,
         "h_err_pre": pre_level, "h_err_peak_after": peak, "h_err_final": he[-1] if he else float("nan"),
         "recovery_time_s": rec_t, "recovered": rec_t is not None,

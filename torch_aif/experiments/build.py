@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 
 import torch
@@ -270,6 +271,41 @@ def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bo
         return c.check("agent."), scales
     except ValueError as e:
         raise ConfigError(_msg(e)) from None
+
+
+#: predictor kinds for which ``agent_backend=auto`` compiles the agent step (``FastAgent``, inductor
+#: backend): their forward traces and one step graph compiles in ~10 s on 2 cores, repaid within
+#: a few thousand steps (``paper``: 2.4-3x less wall time, same metrics to ~1e-6). ``projective``
+#: and ``inertial`` trace too, but a graph takes ~45 s to compile (linear solves); ``lwpr`` does
+#: not trace (it branches on tensor values); ``analytic`` is left eager (not measured).
+AUTO_COMPILED_KINDS = ("mlp", "gp")
+
+
+def cxx_compiler() -> str | None:
+    """The C++ compiler Inductor's CPU backend would find (``$CXX``, ``g++``, ``c++``,
+    ``clang++``), or None."""
+    import shutil
+    for name in (os.environ.get("CXX"), "g++", "c++", "clang++"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+def resolve_agent_backend(cfg) -> str:
+    """The agent backend a run uses: ``cfg.agent_backend``, with ``auto`` read as ``inductor``
+    when both models are of :data:`AUTO_COMPILED_KINDS`, the device is the CPU and a C++ compiler
+    is present, else ``eager`` (printed once when only the compiler is missing)."""
+    backend = cfg.agent_backend
+    if backend != "auto":
+        return backend
+    if cfg.g_v.kind not in AUTO_COMPILED_KINDS or cfg.h.kind not in AUTO_COMPILED_KINDS \
+            or not str(cfg.device).startswith("cpu"):
+        return "eager"
+    if cxx_compiler() is None:
+        print("agent_backend=auto: no C++ compiler found ($CXX, g++, c++, clang++), so the agent "
+              "step runs eagerly (same numbers, slower); install g++ to compile it", file=sys.stderr)
+        return "eager"
+    return "inductor"
 
 
 def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None, backend: str = "eager",

@@ -56,6 +56,7 @@ def run_paper(cfg, run_dir=None) -> dict:
             shutil.copyfile(d / src, d / src.split("/")[-1])
     metrics = {
         "experiment": "paper", "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
+        "agent_backend": per_m["agent_backend"],
         "learn_nmse_g_v": learn_m["nmse_g_v"], "learn_nmse_h": learn_m["nmse_h"],
         "perceive_rmse_q": per_m["rmse_q"], "perceive_rmse_qd": per_m["rmse_qd"],
         "perceive_nrmse_qdd": per_m["nrmse_qdd"],

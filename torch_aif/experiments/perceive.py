@@ -14,7 +14,7 @@ import math
 import torch
 
 from . import figures
-from .build import (agent_state, body_extras, build_agent, build_arm, build_oscillator, build_sim, load_agent_state,
+from .build import (agent_state, body_extras, build_agent, build_arm, resolve_agent_backend, build_oscillator, build_sim, load_agent_state,
                     torch_dtype)
 from .learn import Observation as _Obs
 from .learn import obs_dict as _obs_dict
@@ -71,7 +71,8 @@ def run_perceive(cfg, run_dir=None) -> dict:
     n, B, dt = arm.n_dof, cfg.batch, cfg.sim.dt
     sim = build_sim(cfg.sim, arm, camera, (B,), cfg.seed)
     osc = build_oscillator(cfg.oscillator, arm, (B,), dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
-    agent = build_agent(cfg.agent, g_v, h, arm, act=False, backend=cfg.agent_backend,
+    backend = resolve_agent_backend(cfg)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=False, backend=backend,
                         camera=camera, scale=cfg.scale_to_body)
     run.save_body(arm, camera, **body_extras(agent))
     obs = sim.reset()
@@ -153,7 +154,7 @@ def run_perceive(cfg, run_dir=None) -> dict:
     rmse, spread, m = summary("")
     rmse_f, spread_f, m_f = summary("free_")
     metrics = {
-        "experiment": "perceive", "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
+        "experiment": "perceive", "agent_backend": backend, "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
         "rmse_q": rmse["q"], "rmse_qd": rmse["qd"], "rmse_qdd": rmse["qdd"],
         "nrmse_qdd": rmse["qdd"] / spread if spread > 0 else float("nan"), "qdd_std": spread,
         "rmse_q_per_joint": (acc["se_q"] / max(1.0, m)).sqrt().tolist(),

@@ -22,7 +22,7 @@ import math
 import torch
 
 from . import figures
-from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, torch_dtype
+from .build import agent_state, body_extras, build_agent, build_arm, resolve_agent_backend, build_sim, load_agent_state, torch_dtype
 from .config import ConfigError
 from .learn import make_online_h, obtain_models
 from .loop import StepLoop
@@ -174,7 +174,8 @@ def run_reach(cfg, run_dir=None) -> dict:
         obs = sim.reset(q0=q0)
     except ValueError as e:
         raise ConfigError(f"q0: {str(e).splitlines()[0]}") from None
-    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=cfg.agent_backend,
+    backend = resolve_agent_backend(cfg)
+    agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=backend,
                         camera=camera, scale=cfg.scale_to_body)
     run.save_body(arm, camera, **body_extras(agent))
     agent.reset(obs.q.clone())
@@ -270,7 +271,7 @@ def run_reach(cfg, run_dir=None) -> dict:
     success = final_err < tol
     reached_t = t_in[success]
     metrics = {
-        "experiment": "reach", "goal_kind": kind, "learn_online": online is not None,
+        "experiment": "reach", "agent_backend": backend, "goal_kind": kind, "learn_online": online is not None,
         "online_qdd_target": None if online is None else online.qdd_target,
         "learn_g_v_online": online is not None and online.g_v is not None, "g_v": cfg.g_v.kind, "h": cfg.h.kind, "seed": cfg.seed,
         "n_goals": B, "tolerance": tol, "duration_s": total * dt,

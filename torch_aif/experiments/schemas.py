@@ -466,7 +466,7 @@ from torch_aif.inference import AgentConfig  # noqa: E402
 
 # ---------------------------------------------------------------------------- experiments
 #: how the agent step runs: the readable ActiveInferenceAgent, or FastAgent with that backend
-AGENT_BACKENDS = ("eager", "inductor", "dynamo")
+AGENT_BACKENDS = ("eager", "inductor", "dynamo", "auto")
 
 
 @dataclass
@@ -478,7 +478,7 @@ class RunConfig:
     dtype: str = "float64"
     device: str = "cpu"
     threads: int = 0                         # torch.set_num_threads in the script; 0 = torch default
-    agent_backend: str = "eager"             # eager | inductor | dynamo: FastAgent (same numbers) for the agent step
+    agent_backend: str = "eager"             # eager | inductor | dynamo: FastAgent (same numbers) for the agent step; auto: inductor for mlp/gp models (build.resolve_agent_backend)
     scale_to_body: bool = True               # size agent precisions/gains to the body (experiments/scaling.py)
     resume: bool = True                      # continue from <run dir>/checkpoint.pt when present
     checkpoint_period: float = 10.0          # s simulated between checkpoints

@@ -492,7 +492,11 @@ class TracedStep:
         # AOT autograd's own cache would skip inner_compile (Inductor's FX graph cache still
         # serves the compiled code)
         with _COMPILE_LOCK, torch.no_grad(), _cpu_cpp_wrapper_matching(options), \
-                patch(enable_autograd_cache=False):
+                patch(enable_autograd_cache=False), warnings.catch_warnings():
+            # Inductor's own lowering calls a torch helper it has deprecated (torch 2.13): not ours
+            # to fix, and not the user's
+            warnings.filterwarnings("ignore", message=r".*torch\._prims_common\.check.*",
+                                    category=FutureWarning)
             fn = compile_fx(gm, example, inner_compile=inner_compile, config_patches=options)
         return fn, TracedStep._raw_callable(fn, compiled, example)
 
