@@ -92,6 +92,8 @@ def make_agent(variant: str, g_v, h, cfg: AgentConfig):
         "inductor_blas": {"small_gemm_rows": 0},                   # keep every GEMM a BLAS call
         "inductor_scalar": {"options": SCALAR_LOOP_OPTIONS},        # no SIMD vectorisation (fast.py)
         "inductor_cpp": {"options": {"cpp_wrapper": True}},
+        "inductor_pywrapper": {"options": {"cpp_wrapper": False}},  # Python driver code
+        "inductor_pywrapper_scalar": {"options": {**SCALAR_LOOP_OPTIONS, "cpp_wrapper": False}},
         "inductor_heap": {"options": {"aot_inductor.allow_stack_allocation": False}},
         "dynamo": dyn,                                             # torch.compile, cpp_wrapper on
         "skip_guards": {**dyn, "skip_guards": True},
@@ -133,7 +135,7 @@ def load():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--variants", default="eager,compiled",
-                    help="comma list: eager, eager_autograd, eager_autograd_belief, compiled, inductor_blas, inductor_cpp, inductor_heap, dynamo, "
+                    help="comma list: eager, eager_autograd, eager_autograd_belief, compiled, inductor_blas, inductor_cpp, inductor_pywrapper, inductor_pywrapper_scalar, inductor_heap, dynamo, "
                          "skip_guards, python_wrapper, compiled_dynamic, decompose_mm, "
                          "max_autotune, reduce_overhead")
     ap.add_argument("--sweep-variants", default=None,

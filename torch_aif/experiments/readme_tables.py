@@ -221,6 +221,60 @@ def block_paper_head(res: Results) -> str:
     return _paper_columns(res, [(f"{s.rsplit('_', 1)[1]}, HEAD", s) for s in stems])
 
 
+#: the paper's stages, as ``paper_<kind>_<stage>.json`` beside ``paper_<kind>.json``
+PAPER_STAGES = ("learn", "perceive", "reach_joint", "reach_image")
+
+
+def _numbers(d, prefix: str = "") -> dict[str, float]:
+    """Every number of a metrics dict, lists element by element (``key[i]``), wall times and
+    the resolved ``agent_backend`` left out: ``{name: value}``."""
+    out = {}
+    for k, v in d.items():
+        if "wall_time" in k or isinstance(v, bool):
+            continue
+        if isinstance(v, (int, float)):
+            out[prefix + k] = float(v)
+        elif isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            out.update({f"{prefix}{k}[{i}]": float(x) for i, x in enumerate(v)})
+    return out
+
+
+def block_paper_backend(res: Results) -> str:
+    """The paper command with the compiled agent step (``agent_backend=auto``, its default), with
+    a warm and with an empty Inductor cache, against the eager agent, same code, one run after
+    the other: ``results/paper_head/{.,cold,eager}/paper_<kind>*.json``. Wall time per stage,
+    the speed-up over the eager run, and the largest relative difference of any number in the
+    metrics of the run and of its stages against the eager run's."""
+    variants = (("", "compiled, warm cache"), ("cold/", "compiled, empty cache"), ("eager/", "eager"))
+    rows = []
+    for stem in _paper_stems(res, "paper_head/paper_*.json"):
+        kind = stem.rsplit("_", 1)[1]
+        if not (res.root / f"paper_head/eager/paper_{kind}.json").is_file():
+            continue
+        base = {st: res.json(f"paper_head/eager/paper_{kind}{'_' + st if st else ''}.json")
+                for st in ("",) + PAPER_STAGES}
+        for sub, label in variants:
+            if not (res.root / f"paper_head/{sub}paper_{kind}.json").is_file():
+                continue
+            walls, diffs = [], []
+            for st in ("",) + PAPER_STAGES:
+                rel = f"paper_head/{sub}paper_{kind}{'_' + st if st else ''}.json"
+                a, b = res.json(rel), base[st]
+                walls.append(a["wall_time_s"])
+                na, nb = _numbers(a), _numbers(b)
+                if na.keys() != nb.keys():
+                    raise ValueError(f"{rel} and its eager counterpart hold different metrics")
+                diffs += [abs(na[k] - nb[k]) / max(abs(nb[k]), 1e-300) for k in na if na[k] != nb[k]]
+            agent = res.json(f"paper_head/{sub}paper_{kind}.json")["agent_backend"]
+            rows.append([kind, f"{label} (`{agent}`)", *(f"{w:.0f} s" for w in walls[1:]), f"{walls[0]:.0f} s",
+                         f"{base['']['wall_time_s'] / walls[0]:.2f}x",
+                         "-" if sub == "eager/" else (sig(max(diffs)) if diffs else "0")])
+    if not rows:
+        raise MissingResult("missing results file: results/paper_head/eager/paper_<kind>.json")
+    return markdown(["learner", "agent step", *(f"{st} wall" for st in PAPER_STAGES), "whole command",
+                     "speed-up over eager", "largest relative difference of a metric from eager"], rows)
+
+
 def _mean_ci(vals: list[float], digits: int = 2) -> str:
     """``"mean [low, high]"``: the mean over seeds and its 95 % Student-t interval
     (:func:`torch_aif.experiments.stats.mean_std_ci`)."""
@@ -897,6 +951,7 @@ def block_pinocchio(res: Results) -> str:
 #: block name -> table builder (each reads ``results/`` through a :class:`Results`)
 BLOCKS: dict[str, Callable[[Results], str]] = {
     "paper_head": block_paper_head,
+    "paper_backend": block_paper_backend,
     "paper_seeds": block_paper_seeds,
     "adapt_seeds": block_adapt_seeds,
     "adapt_seeds_g_v": block_adapt_seeds_g_v,

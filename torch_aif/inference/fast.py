@@ -46,8 +46,10 @@ accompanied by such a registration (call :meth:`FastAgent.retrace` after one), a
 model holds outside its parameters and buffers (the constants of a pytorch-kinematics chain,
 say): they are baked into the graph as constants, so an in-place change of one is not seen
 either (``retrace()``). A model that
-branches in Python on tensor *values* (``int(buffer)``, as the GP and LWPR predictors do)
-cannot be traced with fake tensors; the agent says so and ``backend="dynamo"`` serves it.
+branches in Python on tensor *values* (``int(buffer)``, as the LWPR predictor does) cannot be
+traced with fake tensors; the agent says so and ``backend="dynamo"`` serves it. The GP predictor
+traces: its prediction cache is buffers of the support set's full capacity, written in place
+(weight 0 in the unused slots), so insertions and refits change values, never shapes.
 
 CONVENTIONS
 -----------
