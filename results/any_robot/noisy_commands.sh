@@ -40,3 +40,21 @@ for n in dur10 w10; do
   cp runs/reach/pd_$n/metrics.json results/any_robot/panda/reach_noisy_structured_g_$n.json
   cp runs/reach/pd_$n/learn/metrics.json results/any_robot/panda/learn_noisy_structured_g_$n.json
 done
+# session 17: the learn stage's qdd window for the inertial h, 0.02 s against the default 0.05 s:
+# the learn stage alone on every arm (a 0.01 s reach after it), then the Panda's whole protocol
+N="sim=noisy agent=noisy goal.n_random=20 figures=false progress=false g_v=projective h=inertial"
+for robot in default arm3dof ur5 panda; do
+  RO=$(robot_override $robot)
+  for w in 0.02 0.05; do
+    python train/reach.py $RO $N learn.qdd_window=$w duration=0.01 name=pl_${robot}_$w
+    cp runs/reach/pl_${robot}_$w/learn/metrics.json results/any_robot/$robot/learn_noisy_structured_w${w#0.}.json
+  done
+done
+python train/reach.py robot=panda $N learn.qdd_window=0.02 name=pr_0.02
+python train/reach.py robot=panda $N learn.qdd_window=0.05 name=pr_0.05
+python train/reach.py robot=panda $N learn.qdd_window=0.02 online.learn_g_v=false name=pr_0.02_nog
+cp runs/reach/pr_0.02/metrics.json results/any_robot/panda/reach_noisy_structured_g_w02.json
+cp runs/reach/pr_0.02/learn/metrics.json results/any_robot/panda/learn_noisy_structured_g_w02.json
+cp runs/reach/pr_0.05/metrics.json results/any_robot/panda/reach_noisy_structured_g_w05.json
+cp runs/reach/pr_0.05/learn/metrics.json results/any_robot/panda/learn_noisy_structured_g_w05.json
+cp runs/reach/pr_0.02_nog/metrics.json results/any_robot/panda/reach_noisy_structured_w02.json

@@ -902,10 +902,10 @@ def block_mujoco(res: Results) -> str:
     ``sim=mujoco``, rendered camera and marker detector)."""
     labels = {"builtin": "built-in world", "mujoco": "MuJoCo world"}
     cols = []
-    for kind in ("gp", "mlp", "lwpr"):
+    for kind in ("gp", "mlp", "lwpr", "structured"):
         for world in ("builtin", "mujoco"):
             for s in _paper_stems(res, f"mujoco/{world}/paper_{kind}.json"):
-                cols.append((f"{kind}, {labels[world]}", s))
+                cols.append((f"{STRUCTURED_KINDS.get(kind, kind)}, {labels[world]}", s))
     if not cols:
         raise MissingResult("missing results file: results/mujoco/<world>/paper_<kind>.json")
     return _paper_columns(res, cols)
