@@ -320,7 +320,12 @@ def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None, backend: str = 
         agent = ActiveInferenceAgent(g_v=g_v, h=h, config=config)
     else:
         from torch_aif.inference.fast import FastAgent
-        agent = FastAgent(g_v=g_v, h=h, config=config, backend=backend)
+        from torch_aif.inference.fast import SCALAR_LOOP_OPTIONS
+        # scalar C++ loops (Inductor's SIMD vectoriser off): a perceive graph of the gp models
+        # compiled cold in 28-50 s instead of 60-66 s (float64, n_iter=4, two runs each; not kept),
+        # and at batch 21 the step was not slower (bench_agent.py: 0.73 vs 0.89 ms gp, 0.19 vs 0.29 mlp)
+        options = dict(SCALAR_LOOP_OPTIONS) if backend == "inductor" else None
+        agent = FastAgent(g_v=g_v, h=h, config=config, backend=backend, options=options)
     object.__setattr__(agent, "run_config", config)
     object.__setattr__(agent, "body_scales", scales)
     return agent
