@@ -274,8 +274,9 @@ def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bo
 
 
 #: predictor kinds for which ``agent_backend=auto`` compiles the agent step (``FastAgent``, inductor
-#: backend): their forward traces and one step graph compiles in ~10 s on 2 cores, repaid within
-#: a few thousand steps (``paper``: 2.4-3x less wall time, same metrics to ~1e-6). ``projective``
+#: backend): their forward traces and one step graph compiles in ~10-20 s cold on 2 cores, repaid
+#: within a few thousand steps (``paper``: 1.4-1.6x less wall time cold, 2.0-2.4x with Inductor's
+#: cache warm, the same success counts, metrics within 7e-4; README, paper_backend). ``projective``
 #: and ``inertial`` trace too, but a graph takes ~45 s to compile (linear solves); ``lwpr`` does
 #: not trace (it branches on tensor values); ``analytic`` is left eager (not measured).
 AUTO_COMPILED_KINDS = ("mlp", "gp")

@@ -176,8 +176,9 @@ TRACED_INDUCTOR_OPTIONS = {"size_asserts": False, "cpp_wrapper": True, _STACK_OP
 #: operations compiled as scalar C++ loops. On a large graph (the analytic models' RNEA, CRBA and
 #: camera with their derivatives, float64) most of the cold compile is the vectoriser's code
 #: generation: 83-89 s instead of 188-206 s, and the batch-20 step no slower (docs/perf_notes.md).
-#: Not the default: the MLP agent's batch-1 step was benchmarked with it only once, on a loaded
-#: machine (equal step times within noise, compile 2.6-4.5x shorter; docs/perf_notes.md).
+#: Not ``FastAgent``'s default: the MLP agent's batch-1 step was benchmarked with it only once, on
+#: a loaded machine (equal step times within noise, compile 2.6-4.5x shorter; docs/perf_notes.md).
+#: The experiments' compiled agent (``agent_backend=inductor|auto``, experiments/build.py) uses it.
 SCALAR_LOOP_OPTIONS = {"cpp.vec_isa_ok": False}
 
 _aten = torch.ops.aten
