@@ -202,8 +202,10 @@ def test_adapt_and_crash_resume(tmp_path, learned, monkeypatch):
 
 @pytest.mark.slow
 def test_paper_tiny(tmp_path, learned):
+    # agent_backend=eager: three cold compiles would cost ~60 s here; the compiled path of the
+    # experiments is test_reach_with_the_compiled_agent's, paper's default `auto` is checked below
     d, m = _run("paper", tmp_path, *MLP, "perceive_duration=0.04", "reach_duration=0.04", "n_random_goals=1",
-                "image_goals=1")
+                "image_goals=1", "agent_backend=eager")
     for png in ("fig3_exploration.png", "fig4_perception.png", "fig5_predictions.png", "fig6_reach.png"):
         assert (d / png).is_file(), png
     assert {"learn_nmse_h", "perceive_rmse_q", "reach_joint_success", "reach_image_success"} <= m.keys()
@@ -214,10 +216,13 @@ def test_paper_tiny(tmp_path, learned):
     assert (m["reach_joint_n"], joint["n_goals"]) == (1, 2)
     assert m["reach_joint_success"] * m["reach_joint_n"] == joint["n_success"] - int(m["reach_fig6_success"])
     assert m["reach_image_n"] == 1
+    assert m["agent_backend"] == joint["agent_backend"] == "eager"
     # paper's default agent_backend=auto compiles the agent step for the mlp (a C++ compiler here)
-    from torch_aif.experiments.build import cxx_compiler
-    assert m["agent_backend"] == ("inductor" if cxx_compiler() else "eager")
-    assert joint["agent_backend"] == m["agent_backend"]
+    from torch_aif.experiments.build import cxx_compiler, resolve_agent_backend
+    from torch_aif.experiments.config import compose
+    cfg = compose("paper", list(MLP))
+    assert cfg.agent_backend == "auto"
+    assert resolve_agent_backend(cfg) == ("inductor" if cxx_compiler() else "eager")
 
 
 def test_agent_backend_auto_is_inductor_for_mlp_and_gp_models_only(monkeypatch, capsys):
