@@ -22,8 +22,8 @@ import math
 import torch
 
 from . import figures
-from .build import (agent_state, body_extras, build_agent, build_arm, resolve_agent_backend, build_sim, load_agent_state,
-                    load_goal_state, torch_dtype)
+from .build import (agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state,
+                    load_goal_state, resolve_agent_backend, torch_dtype)
 from .learn import make_online_h, obtain_models
 from .loop import StepLoop
 from .perceive import _Obs, _obs_dict, free_energy_scalars

@@ -320,8 +320,7 @@ def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None, backend: str = 
     if backend == "eager":
         agent = ActiveInferenceAgent(g_v=g_v, h=h, config=config)
     else:
-        from torch_aif.inference.fast import FastAgent
-        from torch_aif.inference.fast import SCALAR_LOOP_OPTIONS
+        from torch_aif.inference.fast import SCALAR_LOOP_OPTIONS, FastAgent
         # scalar C++ loops (Inductor's SIMD vectoriser off): a perceive graph of the gp models
         # compiled cold in 28-50 s instead of 60-66 s (float64, n_iter=4, two runs each; not kept),
         # and at batch 21 the step was not slower (bench_agent.py: 0.73 vs 0.89 ms gp, 0.19 vs 0.29 mlp)

@@ -14,8 +14,8 @@ import math
 import torch
 
 from . import figures
-from .build import (agent_state, body_extras, build_agent, build_arm, resolve_agent_backend, build_oscillator, build_sim, load_agent_state,
-                    torch_dtype)
+from .build import (agent_state, body_extras, build_agent, build_arm, build_oscillator, build_sim, load_agent_state,
+                    resolve_agent_backend, torch_dtype)
 from .learn import Observation as _Obs
 from .learn import obs_dict as _obs_dict
 from .learn import obtain_models

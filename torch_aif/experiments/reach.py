@@ -22,7 +22,7 @@ import math
 import torch
 
 from . import figures
-from .build import agent_state, body_extras, build_agent, build_arm, resolve_agent_backend, build_sim, load_agent_state, torch_dtype
+from .build import agent_state, body_extras, build_agent, build_arm, build_sim, load_agent_state, resolve_agent_backend, torch_dtype
 from .config import ConfigError
 from .learn import make_online_h, obtain_models
 from .loop import StepLoop

@@ -94,6 +94,20 @@ class Predictor(nn.Module, abc.ABC):
     #: short name used by :func:`torch_aif.learners.make_predictor` and in logs
     kind: str = "base"
 
+    #: buffers that stay float64 whatever the module dtype (:meth:`_restore_float64`)
+    FLOAT64_BUFFERS: tuple = ()
+
+    def _restore_float64(self) -> bool:
+        """Cast the buffers named in ``FLOAT64_BUFFERS`` back to float64 after ``_apply`` (a
+        ``.to(dtype)`` / ``.float()``) changed their dtype; True if any was cast."""
+        cast = False
+        for name in self.FLOAT64_BUFFERS:
+            t = getattr(self, name)
+            if t.dtype != torch.float64:
+                setattr(self, name, t.to(torch.float64))
+                cast = True
+        return cast
+
     def __init__(self, in_features: int, out_features: int):
         super().__init__()
         if int(in_features) < 1 or int(out_features) < 1:

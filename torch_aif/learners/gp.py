@@ -112,8 +112,6 @@ REFIT_ERRORS = (NotPSDError, NanError, torch.linalg.LinAlgError)
 
 _KERNELS = ("rbf", "matern52")
 _EVICTIONS = ("loo", "fifo")
-#: buffers kept in float64 whatever the module dtype (the factor and the prediction cache)
-_FLOAT64_BUFFERS = ("L", "v", "pred_mu_x", "pred_w", "pred_z", "pred_c", "pred_mu_y")
 #: max. elements of one (d_out, rows, m, d_in) difference tensor in the kernel evaluation
 _CHUNK_ELEMENTS = 1 << 22
 
@@ -231,6 +229,8 @@ class GPPredictor(Predictor):
     """
 
     kind = "gp"
+    #: the factor and the prediction cache stay float64 whatever the module dtype
+    FLOAT64_BUFFERS = ("L", "v", "pred_mu_x", "pred_w", "pred_z", "pred_c", "pred_mu_y")
 
     def __init__(self, in_features: int, out_features: int, *, kernel: str = "rbf",
                  max_support: int = 500, var_threshold: float = 1.0, err_threshold: float = 3.0,
@@ -779,9 +779,7 @@ class GPPredictor(Predictor):
     # ------------------------------------------------------------------ module plumbing
     def _apply(self, fn, *args, **kwargs):
         super()._apply(fn, *args, **kwargs)
-        if self.L.dtype != torch.float64:  # e.g. .float(): the float64 state stays float64, recomputed
-            for name in _FLOAT64_BUFFERS:
-                setattr(self, name, getattr(self, name).to(torch.float64))
+        if self._restore_float64():  # e.g. .float(): the float64 state was cast, recompute it
             self.recompute()
         else:
             self._sync()

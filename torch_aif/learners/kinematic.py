@@ -29,8 +29,6 @@ class KinematicPredictor(Predictor):
     :func:`kinematics_copy`). The buffers named in ``FLOAT64_BUFFERS`` (the estimate and its
     normal equations) stay float64 through ``.to(dtype)``."""
 
-    FLOAT64_BUFFERS: tuple = ()
-
     @classmethod
     def joints_of(cls, arm, required: str) -> int:
         """``arm.n_dof``, or a one-line TypeError if ``arm`` is not an Arm with method ``required``
@@ -47,8 +45,5 @@ class KinematicPredictor(Predictor):
 
     def _apply(self, fn, *args, **kwargs):
         super()._apply(fn, *args, **kwargs)
-        for name in self.FLOAT64_BUFFERS:
-            t = getattr(self, name)
-            if t.dtype != torch.float64:
-                setattr(self, name, t.to(torch.float64))
+        self._restore_float64()
         return self
