@@ -20,3 +20,4 @@ goal_ki: 1.0         # integral action of a joint goal [1/s] (0 = off): removes 
 goal_i_band: 0.15    # [rad] a joint integrates only this close to its goal
 goal_i_max: 0.2      # [rad] clamp of the integral offset
 torque_limit: null   # null = the URDF effort limits
+vd_window: null      # [s] what the camera's vd is: null = the world's (0: the built-in camera's instantaneous J qd; MuJoCo: the frame period, vd being the difference of two detections)

@@ -238,3 +238,85 @@ def test_sensory_action_gradient_matches_finite_differences():
     torch.testing.assert_close(got, fd_grad(pairing, a), rtol=1e-6, atol=1e-9)
     ident = sensory_action_gradient(belief, a, sample, g_v, h, pv, "identity", c=0.7)
     torch.testing.assert_close(ident, 0.7 * (cot[0] + cot[1]))
+
+
+# ---------------------------------------------------------------- a camera whose vd is a frame difference
+def test_visual_prediction_window_is_the_frame_difference_of_a_constant_acceleration_path():
+    """``vd_window = T``: the prediction is what a camera that differences two frames T apart
+    reports on a path of constant joint acceleration through the belief, ``q(t) = mu + mu1 t +
+    mu2 t^2 / 2`` (frames at t = 0 and t = -T), here built from the path directly; T -> 0 gives
+    the instantaneous ``J_gv(mu) mu1`` at first order, T = 0 is that product exactly."""
+    from torch_aif.inference import visual_prediction
+    from torch_aif.inference.free_energy import model_jvp
+    g_v, _ = models("smooth")
+    belief, _, _ = random_problem((5,), seed=11)
+    mu, mu1, mu2 = belief
+    q = lambda t: mu + mu1 * t + 0.5 * mu2 * t * t
+    inst = model_jvp(g_v, mu, mu1)[1]
+    v0, vd0 = visual_prediction(g_v, mu, mu1, mu2, vd_window=0.0)
+    torch.testing.assert_close(vd0, inst, rtol=0, atol=0)
+    torch.testing.assert_close(v0, g_v(mu), rtol=0, atol=0)
+    errs = []
+    for T in (0.02, 0.01, 0.005):
+        v, vd = visual_prediction(g_v, mu, mu1, mu2, vd_window=T)
+        torch.testing.assert_close(v, g_v(mu), rtol=0, atol=0)
+        torch.testing.assert_close(vd, (g_v(q(0.0)) - g_v(q(-T))) / T, rtol=1e-12, atol=1e-9)
+        errs.append(float((vd - inst).abs().max()))
+    assert errs[0] > 1e-3                              # the window matters at these speeds
+    assert 1.7 < errs[0] / errs[1] < 2.3 and 1.7 < errs[1] / errs[2] < 2.3   # O(T)
+
+
+@pytest.mark.parametrize("kind", ["smooth", "mlp"])
+def test_windowed_vd_term_gradients_equal_finite_differences(kind, batch_shape):
+    """The windowed optical-flow term depends on mu, mu1 and mu2 (through the extrapolation
+    back to t - T); autograd and the agent's torch.func path equal central differences."""
+    g_v, h = models(kind)
+    belief, a, obs = random_problem(batch_shape, seed=12)
+    prec, T = dict(ALL_OFF, vd=1e-3), 0.05
+    F = lambda b, act: free_energy(b, act, obs, g_v, h, prec, vd_window=T)[0]
+    mu, mu1, mu2 = belief
+    fd = (fd_grad(lambda x: F(Belief(x, mu1, mu2), a), mu),
+          fd_grad(lambda x: F(Belief(mu, x, mu2), a), mu1),
+          fd_grad(lambda x: F(Belief(mu, mu1, x), a), mu2))
+    assert float(fd[2].abs().max()) > 0                # mu2 enters through mu_b
+    xs = [t.clone().requires_grad_(True) for t in belief]
+    Fa, _ = free_energy(Belief(*xs), a, obs, g_v, h, prec, vd_window=T)
+    ag = torch.autograd.grad(Fa.sum(), xs)
+    sample = as_sensor_sample(obs, 2, belief.mu.shape[:-1], belief.mu)
+    g, _, _ = belief_gradient(belief, a, sample, g_v, h, Precisions(**prec).values(belief.mu),
+                              vd_window=T)
+    for name, x, y, z in zip(("mu", "mu1", "mu2"), ag, g, fd):
+        torch.testing.assert_close(x, z, rtol=1e-6, atol=1e-7, msg=lambda m: f"d/d{name}: {m}")
+        torch.testing.assert_close(y, z, rtol=1e-6, atol=1e-7, msg=lambda m: f"func d/d{name}: {m}")
+    with pytest.raises(ValueError, match="vd_window"):
+        free_energy(belief, a, obs, g_v, h, prec, vd_window=-0.01)
+
+
+def test_windowed_sensory_action_gradient_matches_finite_differences():
+    """Eq. 21's one-step prediction with a frame-difference vd: the predicted frame difference
+    at (q+, qd+, qdd+ = h(a, mu, mu1)), differentiated in a, equals central differences."""
+    from torch_aif.inference import sensory_action_gradient, visual_prediction
+    g_v, h = models("smooth")
+    belief, a, obs = random_problem((4,), seed=13)
+    pv = Precisions(q=3.0, qd=2.0, v=2e-3, vd=1e-3, h=0.05).values(a)
+    sample = as_sensor_sample(obs, 2, a.shape[:-1], a)
+    mu, mu1, mu2 = belief
+    dt_a, T = 0.05, 0.01
+    got = sensory_action_gradient(belief, a, sample, g_v, h, pv, "forward", dt_a=dt_a, vd_window=T)
+    with torch.no_grad():
+        v_pred, vd_pred = visual_prediction(g_v, mu, mu1, mu2, vd_window=T)
+    cot = [pv["q"] * (obs["q"] - mu), pv["qd"] * (obs["qd"] - mu1), pv["v"] * (obs["v"] - v_pred),
+           pv["vd"] * (obs["vd"] - vd_pred)]
+
+    def pairing(act):
+        qdd_p = h(h_input(act, mu, mu1))
+        qd_p = mu1 + dt_a * qdd_p
+        q_p = mu + dt_a * qd_p
+        back = q_p - T * qd_p + 0.5 * T * T * qdd_p
+        s = [q_p, qd_p, g_v(q_p), (g_v(q_p) - g_v(back)) / T]
+        return sum((c * x).sum(-1) for c, x in zip(cot, s))
+
+    # eps 1e-4: the difference over T divides the central difference's rounding by T
+    torch.testing.assert_close(got, fd_grad(pairing, a, eps=1e-4), rtol=1e-6, atol=1e-8)
+    plain = sensory_action_gradient(belief, a, sample, g_v, h, pv, "forward", dt_a=dt_a)
+    assert float((got - plain).abs().max()) > 1e-6      # the window changes the action's path

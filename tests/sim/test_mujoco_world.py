@@ -277,6 +277,47 @@ def test_camera_period_visible_and_finite_difference_vd():
 
 
 @needs_gl
+def test_frame_difference_vd_is_predicted_by_the_windowed_camera_model():
+    """The detector's vd is a difference of two frames one camera period apart, so it lags the
+    instantaneous image velocity by about half a period. The world says so (``vd_window``, which
+    ``agent_config`` gives an agent whose config leaves it ``None``), and the windowed prediction
+    (``visual_prediction`` with that window, on the true q, qd, qdd at the frame) explains the
+    frame difference of the true projections to a tenth of the lag, and the detections up to the
+    detector's own noise (~15 px/s here: 0.1 px over 10 ms, twice). Joint limits off: a clamp
+    inside the window is not a constant-acceleration path."""
+    from torch_aif.experiments.build import agent_config
+    from torch_aif.inference import AgentConfig, visual_prediction
+    arm = _arm("default")
+    cam = default_camera(arm)
+    w = MujocoWorld(arm, cam, batch_shape=(3,), camera_period=10, render_scale=0.5, marker_radius=0.02,
+                    joint_limits="none")
+    assert w.vd_window == pytest.approx(10 * w.dt) and Simulator(arm, cam).vd_window == 0.0
+    assert agent_config(AgentConfig(vd_window=None), arm, world=w)[0].vd_window == pytest.approx(0.01)
+    assert agent_config(AgentConfig(vd_window=None), arm)[0].vd_window == 0.0
+    assert agent_config(AgentConfig(vd_window=0.0), arm, world=w)[0].vd_window == 0.0
+    g_v = lambda q: cam.ee_pixels(arm, q)[0]
+    obs = w.reset(torch.tensor([[0.1, 0.2], [-0.3, 0.5], [0.6, -0.4]], dtype=torch.float64))
+    tau = torch.tensor([[6.0, 2.0], [-5.0, 1.5], [4.0, -3.0]], dtype=torch.float64)
+    err = {k: [] for k in ("det_inst", "det_win", "true_inst", "true_win")}
+    v_prev = None
+    for k in range(1, 301):
+        obs = w.step(tau * math.cos(0.02 * k))
+        if k % 10:
+            continue
+        if v_prev is not None and obs.visible.all():
+            frame_diff = (obs.v_true - v_prev) / w.vd_window
+            _, vd_win = visual_prediction(g_v, obs.q_true, obs.qd_true, obs.qdd_true, vd_window=w.vd_window)
+            for key, a, b in (("det_inst", obs.vd, obs.vd_true), ("det_win", obs.vd, vd_win),
+                              ("true_inst", frame_diff, obs.vd_true), ("true_win", frame_diff, vd_win)):
+                err[key].append((a - b).norm(dim=-1))
+        v_prev = obs.v_true.clone()
+    e = {k: float(torch.cat(v).mean()) for k, v in err.items()}
+    assert len(err["det_inst"]) >= 25 and e["true_inst"] > 20.0, e   # px/s: the lag at these accelerations
+    assert e["true_win"] < 0.2 * e["true_inst"], e
+    assert e["det_win"] < 0.7 * e["det_inst"], e
+
+
+@needs_gl
 def test_state_round_trip_reproduces_observations():
     arm = _arm("default")
     w = MujocoWorld(arm, default_camera(arm), batch_shape=(2,), camera_period=2, render_scale=0.5,

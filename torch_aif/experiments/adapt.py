@@ -56,7 +56,7 @@ def run_adapt(cfg, run_dir=None) -> dict:
     obs = sim.reset(q0=home_posture(arm, cfg.goal_margin_fraction))
     backend = resolve_agent_backend(cfg)
     agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=backend,
-                        camera=camera, scale=cfg.scale_to_body)
+                        camera=camera, scale=cfg.scale_to_body, world=sim)
     run.save_body(arm, camera, **body_extras(agent))
     agent.reset(obs.q.clone())
     n_goals = max(1, math.ceil(cfg.duration / cfg.goal_period))

@@ -246,12 +246,17 @@ def _goal_caps(c, arm, scales=None):
     return dataclasses.replace(c, **out) if out else c
 
 
-def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bool = False):
+def agent_config(cfg_agent, arm, act: bool | None = None, camera=None, scale: bool = False,
+                 world=None):
     """The run's AgentConfig: with ``scale``, ``experiments.scaling.scaled_agent_config`` sizes
     the precisions and gains to the body (``body_scales(arm, camera)``; the values written in the
-    config are read as the default arm's); ``torque_limit`` defaults to the URDF effort limits.
+    config are read as the default arm's); ``torque_limit`` defaults to the URDF effort limits;
+    ``vd_window: null`` is the world's (``world.vd_window``: 0 in the built-in simulator, the
+    camera's frame period in the MuJoCo world; 0 without a world).
     Returns ``(config, scales)`` (``scales`` None without ``scale``)."""
     c = cfg_agent
+    if c.vd_window is None:
+        c = dataclasses.replace(c, vd_window=float(getattr(world, "vd_window", 0.0)))
     scales = None
     if scale:
         from .scaling import body_scales, scaled_agent_config
@@ -310,13 +315,14 @@ def resolve_agent_backend(cfg) -> str:
 
 
 def build_agent(cfg_agent, g_v, h, arm, act: bool | None = None, backend: str = "eager",
-                camera=None, scale: bool = False):
+                camera=None, scale: bool = False, world=None):
     """``ActiveInferenceAgent`` (``backend="eager"``) or ``FastAgent(backend=...)``: same numbers
     (to rounding), the compiled step costs seconds once per static key (batch, dtype, config).
     ``scale``: size the config to the body (:func:`agent_config`). The config used and the body
-    scales are kept as ``agent.run_config`` / ``agent.body_scales`` (for ``body.json``)."""
+    scales are kept as ``agent.run_config`` / ``agent.body_scales`` (for ``body.json``).
+    ``world``: the simulator the agent observes (fills ``vd_window: null``)."""
     from torch_aif.inference import ActiveInferenceAgent
-    config, scales = agent_config(cfg_agent, arm, act, camera, scale)
+    config, scales = agent_config(cfg_agent, arm, act, camera, scale, world)
     if backend == "eager":
         agent = ActiveInferenceAgent(g_v=g_v, h=h, config=config)
     else:

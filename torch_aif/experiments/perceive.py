@@ -73,7 +73,7 @@ def run_perceive(cfg, run_dir=None) -> dict:
     osc = build_oscillator(cfg.oscillator, arm, (B,), dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
     backend = resolve_agent_backend(cfg)
     agent = build_agent(cfg.agent, g_v, h, arm, act=False, backend=backend,
-                        camera=camera, scale=cfg.scale_to_body)
+                        camera=camera, scale=cfg.scale_to_body, world=sim)
     run.save_body(arm, camera, **body_extras(agent))
     obs = sim.reset()
     agent.reset(obs.q + cfg.mu0_offset)

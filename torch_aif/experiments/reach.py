@@ -176,7 +176,7 @@ def run_reach(cfg, run_dir=None) -> dict:
         raise ConfigError(f"q0: {str(e).splitlines()[0]}") from None
     backend = resolve_agent_backend(cfg)
     agent = build_agent(cfg.agent, g_v, h, arm, act=True, backend=backend,
-                        camera=camera, scale=cfg.scale_to_body)
+                        camera=camera, scale=cfg.scale_to_body, world=sim)
     run.save_body(arm, camera, **body_extras(agent))
     agent.reset(obs.q.clone())
     if kind == "joint":

@@ -18,7 +18,7 @@ are any differentiable modules and observations are duck-typed tensors.
 from .agent import ActiveInferenceAgent, AgentConfig, AgentState, DivergenceError, agent_step
 from .free_energy import (MODALITIES, Belief, Precisions, SensorSample, as_sensor_sample,
                           free_energy, free_energy_terms, h_and_action_jacobian, h_input, model_jacobian,
-                          model_jvp)
+                          model_jvp, visual_prediction)
 from .goals import ImageGoal, JointGoal, damped_pseudo_inverse_direction, make_goal
 from .updates import (belief_gradient, belief_update, direct_action_step, saturate,
                       sensory_action_gradient)
@@ -26,7 +26,7 @@ from .updates import (belief_gradient, belief_update, direct_action_step, satura
 __all__ = [
     "ActiveInferenceAgent", "AgentConfig", "AgentState", "DivergenceError", "agent_step",
     "MODALITIES", "Belief", "Precisions", "SensorSample", "as_sensor_sample", "free_energy",
-    "free_energy_terms", "h_and_action_jacobian", "h_input", "model_jacobian", "model_jvp", "ImageGoal", "JointGoal",
+    "free_energy_terms", "h_and_action_jacobian", "h_input", "model_jacobian", "model_jvp", "visual_prediction", "ImageGoal", "JointGoal",
     "damped_pseudo_inverse_direction", "make_goal", "belief_gradient", "belief_update",
     "direct_action_step", "saturate", "sensory_action_gradient", "FastAgent", "compile_agent",
 ]

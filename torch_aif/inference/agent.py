@@ -83,6 +83,13 @@ class AgentConfig(CountsChanges):
     than an error of ``sensor_huber`` standard deviations would; ``configs/agent/noisy.yaml``
     sets it.
 
+    Camera velocity: ``vd_window`` [s] says what the camera's ``vd`` is: 0 (default, the paper's)
+    the instantaneous image velocity ``J_gv(q) qd``; ``T > 0`` the difference of two frames ``T``
+    apart, predicted by the same difference of ``g_v`` over the belief's extrapolation
+    (``free_energy.visual_prediction``). ``None`` (the experiments' config) is filled from the
+    world by ``experiments.build.agent_config`` (0 in the built-in simulator, the frame period in
+    the MuJoCo world), and read as 0 by an agent given no world.
+
     Numerics: ``jvp`` in ``forward | reverse`` (see ``model_jvp``); ``divergence`` in
     ``flag | raise``, ``f_max`` threshold on F, ``check_every`` steps between checks when raising.
     """
@@ -123,6 +130,7 @@ class AgentConfig(CountsChanges):
     image_null_gain: float = 1.0
     image_limit_margin: float = 0.0
     sensor_huber: float = 0.0
+    vd_window: Optional[float] = 0.0
     jvp: str = "reverse"
     divergence: str = "flag"
     f_max: float = 1e10
@@ -167,6 +175,10 @@ class AgentConfig(CountsChanges):
         for name in ("n_iter", "check_every"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
+        if self.vd_window is not None and (
+                isinstance(self.vd_window, bool) or not isinstance(self.vd_window, (int, float))
+                or not (self.vd_window >= 0) or self.vd_window == float("inf")):
+            bad("vd_window", "must be None or finite and >= 0 seconds")
         if self.action_sensory not in ("none", "identity", "forward"):
             bad("action_sensory", "must be 'none', 'identity' or 'forward'")
         if self.goal_form not in GOAL_FORMS:
@@ -221,7 +233,7 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
     belief, F, terms = belief_update(
         Belief(state.mu, state.mu1, state.mu2), a_eff, sample, g_v, h, prec,
         (cfg.k0, cfg.k1, cfg.k2), cfg.dt, cfg.n_iter, goals, cfg.jvp, scheme=cfg.scheme,
-        huber=float(cfg.sensor_huber))
+        huber=float(cfg.sensor_huber), vd_window=float(cfg.vd_window or 0.0))
     a = a_eff
     if cfg.act:
         if cfg.action_direct and cfg.gn_gain > 0 and prec.get("h") is not None:
@@ -230,7 +242,7 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
         if cfg.action_sensory != "none" and cfg.k_a > 0:
             a = a - cfg.dt * cfg.k_a * sensory_action_gradient(
                 belief, a_eff, sample, g_v, h, prec, cfg.action_sensory, cfg.sensory_c, cfg.dt_a,
-                cfg.jvp, float(cfg.sensor_huber))
+                cfg.jvp, float(cfg.sensor_huber), float(cfg.vd_window or 0.0))
         a = saturate(a, limit)
     finite = (torch.isfinite(belief.mu) & torch.isfinite(belief.mu1) & torch.isfinite(belief.mu2)
               & torch.isfinite(a)).all(-1)

@@ -24,6 +24,15 @@ The paper's closed-form gradients (Eqs. 13-15) coincide with autograd except in 
 drops the dependence of the visual-velocity error ``e_vd = vd - J_gv(mu) mu1`` on ``mu`` through
 the Jacobian ``J_gv(mu)`` (the term ``-P_vd (d(J_gv(mu) mu1)/dmu)^T e_vd``, a second derivative of
 ``g_v``). Autograd keeps it; it vanishes only for a linear ``g_v`` or ``P_vd = 0``.
+
+What ``vd`` measures (``vd_window``): the built-in camera reports the instantaneous image velocity
+``J_gv(q) qd``, predicted by ``J_gv(mu) mu1`` (the paper's term). A camera whose ``vd`` is the
+difference of two frames ``T`` seconds apart, ``(v(t) - v(t - T)) / T`` (the MuJoCo world's
+detector), measures the image velocity *averaged over the last frame period*, i.e. about
+``T / 2`` late. With ``vd_window = T > 0`` the prediction is the same difference of the model,
+``(g_v(mu) - g_v(mu_b)) / T`` with ``mu_b = mu - T mu1 + T^2 / 2 mu2`` (the belief's own
+second-order extrapolation back to ``t - T``): exact for a trajectory of constant joint
+acceleration, and ``J_gv(mu) mu1 + O(T)`` (:func:`visual_prediction`).
 """
 from __future__ import annotations
 
@@ -341,6 +350,26 @@ def visual_position_term(v_pred: Tensor, v: Tensor, precision: Tensor, mask=None
     return gaussian_energy(v - v_pred, precision, mask, huber)
 
 
+def visual_prediction(g_v, mu: Tensor, mu1: Tensor, mu2: Optional[Tensor] = None,
+                      jvp_mode: str = "reverse", vd_window: float = 0.0):
+    """The camera's predicted ``(v, vd)``, each ``(..., d_v)``, from a belief ``(..., n)``.
+
+    ``vd_window = 0``: ``(g_v(mu), J_gv(mu) mu1)``, the instantaneous image velocity (paper
+    Eq. 11; a Jacobian-vector product by :func:`model_jvp`).
+    ``vd_window = T > 0``: ``vd`` is a backward difference over ``T`` seconds, as a camera that
+    differences two frames measures it: ``(g_v(mu) - g_v(mu_b)) / T`` with
+    ``mu_b = mu - T mu1 + T^2 / 2 mu2`` (``mu2 = None`` reads as 0). Exact when the joints move
+    at constant acceleration over the window; ``J_gv(mu) mu1 + O(T)`` otherwise.
+    """
+    if vd_window > 0.0:
+        back = mu - vd_window * mu1
+        if mu2 is not None:
+            back = back + (0.5 * vd_window * vd_window) * mu2
+        v_pred = g_v(mu)
+        return v_pred, (v_pred - g_v(back)) / vd_window
+    return model_jvp(g_v, mu, mu1, jvp_mode)
+
+
 def visual_velocity_term(vd_pred: Tensor, vd: Tensor, precision: Tensor, mask=None,
                          huber: float = 0.0) -> Tensor:
     """Optical-flow term ``1/2 P_vd |vd - J_gv(mu) mu1|^2`` (paper Eq. 11), ``vd_pred = J_gv(mu) mu1``.
@@ -385,7 +414,8 @@ def h_and_action_jacobian(h, action: Tensor, mu: Tensor, mu1: Tensor, mode: str 
 
 def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
                       prec: dict, goals: Sequence = (), jvp_mode: str = "reverse",
-                      huber: float = 0.0, h_pred: Optional[Tensor] = None) -> dict:
+                      huber: float = 0.0, h_pred: Optional[Tensor] = None,
+                      vd_window: float = 0.0) -> dict:
     """The per-term energies ``dict name -> (...)`` for an already-cleaned :class:`SensorSample`.
 
     ``h_pred (..., n)``: the dynamics model's prediction ``h(h_input(action, mu, mu1))`` when the
@@ -396,6 +426,9 @@ def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v,
     ``huber > 0``: the sensory terms (``q, qd, v, vd``) use the Huber energy of
     :func:`gaussian_energy` (robust to glitching sensors); the dynamics and goal terms stay
     quadratic.
+
+    ``vd_window``: what the camera's ``vd`` is (0: the instantaneous image velocity; ``T > 0``:
+    the difference of two frames ``T`` seconds apart), see :func:`visual_prediction`.
 
     Pure tensor function (no validation, no host syncs): this is what the agent's step
     differentiates. Terms that are off (precision ``None``) or whose modality is absent are not
@@ -410,7 +443,7 @@ def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v,
     use_v = prec.get("v") is not None and sample.v is not None
     use_vd = prec.get("vd") is not None and sample.vd is not None
     if use_vd:
-        v_pred, vd_pred = model_jvp(g_v, mu, mu1, jvp_mode)
+        v_pred, vd_pred = visual_prediction(g_v, mu, mu1, mu2, jvp_mode, vd_window)
         terms["vd"] = visual_velocity_term(vd_pred, sample.vd, prec["vd"], sample.m_vd, huber)
     elif use_v:
         v_pred = g_v(mu)
@@ -448,7 +481,7 @@ def _check_belief(belief, action):
 
 
 def free_energy(belief, action: Tensor, obs, g_v, h, precisions, goals: Sequence = (),
-                goal=None, jvp_mode: str = "reverse", huber: float = 0.0):
+                goal=None, jvp_mode: str = "reverse", huber: float = 0.0, vd_window: float = 0.0):
     """Free energy ``F`` of paper Eq. 11 (plus goal terms) and its breakdown.
 
     Args:
@@ -463,6 +496,9 @@ def free_energy(belief, action: Tensor, obs, g_v, h, precisions, goals: Sequence
         jvp_mode: ``"forward"`` or ``"reverse"`` (see :func:`model_jvp`).
         huber: ``> 0``: Huber sensory energies with this threshold in standard deviations
             (:func:`gaussian_energy`); 0 (default): the paper's quadratic energies.
+        vd_window: ``T >= 0`` [s]: 0 (default) when ``vd`` is the instantaneous image velocity,
+            ``T`` when it is the difference of two camera frames ``T`` apart
+            (:func:`visual_prediction`).
 
     Returns:
         ``(F (...), terms)`` with ``terms: dict name -> (...)`` and ``F = sum(terms)``.
@@ -475,7 +511,11 @@ def free_energy(belief, action: Tensor, obs, g_v, h, precisions, goals: Sequence
     sample = as_sensor_sample(obs, n, mu.shape[:-1], mu)
     prec = precision_values(precisions, mu)
     goals = tuple(goals) + ((goal,) if goal is not None else ())
-    terms = free_energy_terms(belief, action, sample, g_v, h, prec, goals, jvp_mode, float(huber))
+    vd_window = float(vd_window)
+    if not (vd_window >= 0.0) or vd_window == float("inf"):
+        raise ValueError(f"vd_window must be finite and >= 0 (seconds), got {vd_window!r}")
+    terms = free_energy_terms(belief, action, sample, g_v, h, prec, goals, jvp_mode, float(huber),
+                              vd_window=vd_window)
     F = mu.new_zeros(mu.shape[:-1])
     for e in terms.values():
         F = F + e

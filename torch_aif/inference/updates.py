@@ -17,7 +17,7 @@ from typing import Optional, Sequence
 import torch
 
 from .free_energy import (Belief, SensorSample, free_energy_terms, h_and_action_jacobian, h_input,
-                          model_jvp)
+                          visual_prediction)
 from .linalg import spd_solve
 
 Tensor = torch.Tensor
@@ -31,7 +31,8 @@ def _total(terms: dict, like: Tensor) -> Tensor:
 
 
 def belief_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, prec: dict,
-                    goals: Sequence = (), jvp_mode: str = "reverse", huber: float = 0.0):
+                    goals: Sequence = (), jvp_mode: str = "reverse", huber: float = 0.0,
+                    vd_window: float = 0.0):
     """``(dF/dmu~ as a Belief, F (...), terms)`` by one reverse-mode pass (``torch.func``).
 
     The batch elements are independent, so the gradient of ``sum(F)`` is the per-element gradient.
@@ -60,7 +61,7 @@ def belief_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h
 
     def total(b):
         terms = free_energy_terms(Belief(*b), action, sample, g_v, h, prec, goals, jvp_mode, huber,
-                                  h_pred=h_pred)
+                                  h_pred=h_pred, vd_window=vd_window)
         F = _total(terms, b[0])
         return F.sum(), (F, terms)
 
@@ -75,7 +76,7 @@ def belief_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h
 def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, prec: dict,
                   rates: tuple, dt: float, n_iter: int = 1, goals: Sequence = (),
                   jvp_mode: str = "reverse", shift: bool = True, scheme: str = "predict_correct",
-                  huber: float = 0.0):
+                  huber: float = 0.0, vd_window: float = 0.0):
     """Paper Eq. 16, ``mu~' = D mu~ - K dF/dmu~``, over ``dt`` in ``n_iter`` sub-steps of ``dt/n_iter``.
 
     ``scheme="predict_correct"`` (default): each sub-step first moves the belief along its own
@@ -96,7 +97,8 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
     All sub-steps see the same sensor sample. ``shift=False`` drops the ``D mu~`` term (pure
     gradient descent on ``F``, for static inference and tests). Returns ``(belief, F, terms)``
     with ``F`` and ``terms`` those of the last sub-step's evaluation (before its descent step).
-    ``huber``: robust sensory energies (``free_energy.gaussian_energy``). Shapes ``(..., n)``.
+    ``huber``: robust sensory energies (``free_energy.gaussian_energy``); ``vd_window``: what the
+    camera's ``vd`` is (``free_energy.visual_prediction``). Shapes ``(..., n)``.
     """
     if scheme not in ("predict_correct", "euler"):
         raise ValueError(f"scheme must be 'predict_correct' or 'euler', got {scheme!r}")
@@ -108,7 +110,8 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
         if shift and scheme == "predict_correct":
             belief = Belief(mu + dts * mu1, mu1 + dts * mu2, mu2)
             mu, mu1, mu2 = belief
-        g, F, terms = belief_gradient(belief, action, sample, g_v, h, prec, goals, jvp_mode, huber)
+        g, F, terms = belief_gradient(belief, action, sample, g_v, h, prec, goals, jvp_mode, huber,
+                                      vd_window)
         if shift and scheme == "euler":
             belief = Belief(mu + dts * (mu1 - k0 * g.mu), mu1 + dts * (mu2 - k1 * g.mu1),
                             mu2 - dts * k2 * g.mu2)
@@ -119,7 +122,8 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
 
 def sensory_action_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
                             prec: dict, mode: str, c: float = 1.0, dt_a: float = 0.05,
-                            jvp_mode: str = "reverse", huber: float = 0.0) -> Tensor:
+                            jvp_mode: str = "reverse", huber: float = 0.0,
+                            vd_window: float = 0.0) -> Tensor:
     """Paper Eq. 21: ``(ds/da)^T dF/ds`` with ``dF/ds_k = P_k e_k``, ``e_k = s_k - prediction_k``.
 
     ``mode="identity"``: the simplification ``dq/da = dqd/da = c I`` of robot active-inference
@@ -127,11 +131,13 @@ def sensory_action_gradient(belief: Belief, action: Tensor, sample: SensorSample
     ``mode="forward"``: ``ds/da`` by autograd through a one-step sensor prediction with the agent's
     own models, from the belief state over the horizon ``dt_a``:
     ``qd+ = mu1 + dt_a h(a, mu, mu1)``, ``q+ = mu + dt_a qd+``, ``v+ = g_v(q+)``,
-    ``vd+ = J_gv(q+) qd+`` (one VJP). Missing / masked sensor samples contribute nothing.
+    ``vd+ = J_gv(q+) qd+`` (one VJP; with ``vd_window = T > 0`` the backward difference of
+    ``free_energy.visual_prediction`` at ``(q+, qd+, h(a, mu, mu1))``). Missing / masked sensor
+    samples contribute nothing.
     ``huber > 0``: ``dF/ds_k`` of the Huber energy, ``sqrt(P_k) clip(sqrt(P_k) e_k, +-huber)``.
     Returns ``(..., n)``; the action moves by ``-dt k_a`` times it.
     """
-    mu, mu1, _ = belief
+    mu, mu1, mu2 = belief
     zero = torch.zeros_like(mu)
 
     def p_err(key, pred):
@@ -159,18 +165,19 @@ def sensory_action_gradient(belief: Belief, action: Tensor, sample: SensorSample
     use_vd = sample.vd is not None and prec.get("vd") is not None
     cots = [p_err("q", mu), p_err("qd", mu1)]
     if use_v or use_vd:
-        v_pred, vd_pred = model_jvp(g_v, mu, mu1, jvp_mode)
+        v_pred, vd_pred = visual_prediction(g_v, mu, mu1, mu2, jvp_mode, vd_window)
         cots += [p_err("v", v_pred) if use_v else None, p_err("vd", vd_pred) if use_vd else None]
     keep = [i for i, e in enumerate(cots) if e is not None]
     if not keep:
         return zero
 
     def predict(a):
-        qd_p = mu1 + dt_a * h(h_input(a, mu, mu1))
+        qdd_p = h(h_input(a, mu, mu1))
+        qd_p = mu1 + dt_a * qdd_p
         q_p = mu + dt_a * qd_p
         outs = [q_p, qd_p]
         if use_v or use_vd:
-            outs += list(model_jvp(g_v, q_p, qd_p, jvp_mode))
+            outs += list(visual_prediction(g_v, q_p, qd_p, qdd_p, jvp_mode, vd_window))
         return tuple(outs[i] for i in keep)
 
     _, vjp_fn = torch.func.vjp(predict, action)

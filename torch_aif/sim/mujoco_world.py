@@ -618,6 +618,12 @@ class MujocoWorld(Simulator):
         self._v = self._noisy(pix, self.noise.v)
         self._vd = self._noisy(vd, self.noise.vd)
 
+    @property
+    def vd_window(self) -> float:
+        """``vd`` is the difference of two detections one camera period apart:
+        ``camera_period * dt`` seconds (``AgentConfig.vd_window``)."""
+        return self.camera_period * self.dt
+
     def get_state(self) -> dict:
         """:meth:`Simulator.get_state` plus the last detection (``vd`` differences against it)."""
         s = super().get_state()

@@ -305,6 +305,12 @@ class Simulator:
         return self._observe(camera_sampled=sampled)
 
     @property
+    def vd_window(self) -> float:
+        """What this world's ``vd`` is, in seconds: 0, the instantaneous image velocity
+        ``J_gv(q) qd`` of the pinhole projection (``AgentConfig.vd_window``)."""
+        return 0.0
+
+    @property
     def t(self) -> float:
         """Simulated time [s]."""
         return self._steps * self.dt
