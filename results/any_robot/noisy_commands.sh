@@ -58,3 +58,17 @@ cp runs/reach/pr_0.02/learn/metrics.json results/any_robot/panda/learn_noisy_str
 cp runs/reach/pr_0.05/metrics.json results/any_robot/panda/reach_noisy_structured_g_w05.json
 cp runs/reach/pr_0.05/learn/metrics.json results/any_robot/panda/learn_noisy_structured_g_w05.json
 cp runs/reach/pr_0.02_nog/metrics.json results/any_robot/panda/reach_noisy_structured_w02.json
+# session 18: the same Panda run for 8 s instead of 5 (g_v online, today's defaults, at e545353),
+# and where each goal's error is at every whole second (tools/trajectory_summary.py on its
+# trajectory.npz): the misses at 5 s are not late arrivals but a wander of 0.01-0.05 rad after arrival
+N="robot=panda sim=noisy agent=noisy goal.n_random=20 figures=false progress=false g_v=projective h=inertial"
+python train/reach.py $N duration=8.0 name=pd_8s
+cp runs/reach/pd_8s/metrics.json results/any_robot/panda/reach_noisy_structured_g_8s.json
+python results/any_robot/tools/trajectory_summary.py runs/reach/pd_8s results/any_robot/panda/reach_noisy_structured_g_8s_trajectory.json
+# ... and the same with online learning off, without the integral action, with a 3x faster one
+for v in "nol learn_online=false" "ki0 agent.goal_ki=0" "ki3 agent.goal_ki=3"; do
+  set -- $v
+  python train/reach.py $N duration=8.0 $2 name=pd_8s_$1
+  cp runs/reach/pd_8s_$1/metrics.json results/any_robot/panda/reach_noisy_structured_g_8s_$1.json
+  python results/any_robot/tools/trajectory_summary.py runs/reach/pd_8s_$1 results/any_robot/panda/reach_noisy_structured_g_8s_$1_trajectory.json
+done

@@ -20,7 +20,7 @@ BAD = [
     ("learn", ["sim.dt=-0.001"], "sim.dt", "> 0"),
     ("learn", ["sim.integrator=euler"], "sim.integrator", "one of"),         # bad integrator
     ("learn", ["sim.noise.q=-0.1"], "sim.noise.q", ">= 0"),                  # negative noise
-    ("explore", ["sim=mujoco"], "sim.engine", "built-in simulator only"),   # not silently ignored
+    ("explore", ["sim=mujoco", "sim.mujoco.link_radius=0.05"], "sim.mujoco.link_radius", "< marker_radius"),
     ("learn", ["+h.options.structure=lagrangian"], "h.options.structure", "one of"),
     ("reach", ["agent.p_q=-1.0"], "agent.p_q", ">= 0"),                      # negative precision
     ("reach", ["agent.k2=0"], "agent.k2", "> 0"),                            # zero belief rate
@@ -92,7 +92,7 @@ BAD = [
 
 # one or two cases per config section run in the default selection (`-m "not slow"`); the rest
 # (each a hydra compose, ~0.2 s) are marked slow
-FAST_BAD = {"foo=1", "seed=abc", "sim.dt=0", "sim.integrator=euler", "sim=mujoco", "+h.options.structure=lagrangian",
+FAST_BAD = {"foo=1", "seed=abc", "sim.dt=0", "sim.integrator=euler", "sim=mujoco sim.mujoco.link_radius=0.05", "+h.options.structure=lagrangian",
             "agent.p_q=-1.0", "h.kind=transformer", "h=transformer", "+h.options.depth=3", "h.options.depth=3",
             "robot.urdf=/no/such/arm.urdf", "robot.urdf=no_such_robot",
             "robot.camera.xyz=[1,0,1] robot.camera.look_at=[1,0,1]", "robot.camera.mode=fisheye",

@@ -63,3 +63,27 @@ def test_explore_config_errors_name_the_key(tmp_path, capsys, override, key):
     assert rc == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and key in err and len(err.strip().splitlines()) == 1
+
+
+def test_explore_in_the_mujoco_world_records_what_the_detector_saw(tmp_path):
+    """``explore sim=mujoco``: the image path is the rendered camera's detections, one per frame
+    (every ``camera_period`` steps), written beside the projection they are checked against; the
+    metrics are recomputed from the saved trajectory; the frames go to camera.gif."""
+    pytest.importorskip("mujoco")
+    import torch_aif  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+    rc = _explore(["sim=mujoco", "duration=0.5", f"out_dir={tmp_path}", "name=mj", "tensorboard=false"])
+    assert rc == 0
+    run = tmp_path / "explore" / "mj"
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["steps"] == 500 and metrics["frames"] == 51      # 100 Hz camera, reset included
+    with np.load(run / "trajectory.npz") as z:
+        vd, vp, seen, tf, q = z["v_detected"], z["v_projected"], z["visible_detected"], z["t_frame"], z["q"]
+    assert vd.shape == vp.shape == (51, 2) and seen.shape == (51,) and tf[1] == pytest.approx(0.01)
+    assert len(q) == 501
+    assert metrics["detected_fraction"] == pytest.approx(seen.mean())
+    assert 0.5 < seen.mean() <= 1.0        # the default arm's marker is in view while it explores
+    err = np.linalg.norm(vd[seen] - vp[seen], axis=-1)
+    assert metrics["detection_error_px_rms"] == pytest.approx(np.sqrt((err ** 2).mean()))
+    assert 0.0 < metrics["detection_error_px_rms"] < 1.0    # a detector, not the projection
+    assert (run / "camera.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+    assert (run / "fig3_exploration.png").exists()

@@ -129,9 +129,10 @@ def camera_size(camera) -> tuple[int, int]:
     return int(getattr(camera, "width", 320)), int(getattr(camera, "height", 240))
 
 
-def build_sim(sim_cfg, arm, camera, batch_shape, seed: int, prefix: str = "sim."):
+def build_sim(sim_cfg, arm, camera, batch_shape, seed: int, prefix: str = "sim.", true_acceleration: bool = True):
     """The world of ``sim_cfg.engine``: ``builtin`` -> :class:`torch_aif.sim.Simulator`,
-    ``mujoco`` -> :class:`torch_aif.sim.MujocoWorld` (same interface; ``sim.mujoco.*`` options)."""
+    ``mujoco`` -> :class:`torch_aif.sim.MujocoWorld` (same interface; ``sim.mujoco.*`` options).
+    ``true_acceleration=False`` skips the ground-truth ``qdd_true`` (one ``forward_dynamics`` a step)."""
     from torch_aif.sim import MujocoWorld, SensorNoise, Simulator
     n = sim_cfg.noise
     engine = getattr(sim_cfg, "engine", "builtin")
@@ -148,7 +149,8 @@ def build_sim(sim_cfg, arm, camera, batch_shape, seed: int, prefix: str = "sim."
                                        glitch_rate=float(n.glitch_rate),
                                        glitch_scale=float(n.glitch_scale)),
                      camera_period=int(sim_cfg.camera_period), joint_limits=sim_cfg.joint_limits,
-                     seed=int(seed if sim_cfg.seed is None else sim_cfg.seed), **kw)
+                     seed=int(seed if sim_cfg.seed is None else sim_cfg.seed),
+                     true_acceleration=bool(true_acceleration), **kw)
     except (ImportError, RuntimeError) as e:  # no mujoco package / no GL backend: one line each
         raise ConfigError(f"{prefix}engine: {_msg(e)}") from None
     except (ValueError, TypeError) as e:

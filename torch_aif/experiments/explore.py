@@ -12,9 +12,16 @@ simulated time and writes, into ``<out_dir>/explore/<name>/`` (``name`` empty = 
     trajectory.npz          t, q, qd, tau (T, n), p_ee (T, 3), v (T, 2), visible (T,)
     tb/                     tensorboard: scalars q/<joint>, qd/<joint>, tau/<joint>, coverage, the figure
 
-The simulator runs without the camera; the image path is the projection of the recorded
-end-effector path afterwards (one batched call instead of one per step).
-A config error prints one line naming the key and exits with code 2.
+In the built-in world (``sim.engine: builtin``) the simulator runs without the camera; the image
+path is the projection of the recorded end-effector path afterwards (one batched call instead of
+one per step). In the MuJoCo world (``sim=mujoco``) the camera renders every ``sim.camera_period``
+steps and the image path is what the marker detector found (``Observation.v`` where ``visible``);
+the run also writes
+
+    camera.gif              arm's rendered frames every 50 ms (the first 200; detection drawn)
+
+and the trajectory holds ``t_frame, v_detected, visible_detected, v_projected (F, ...)`` at the
+F camera frames. A config error prints one line naming the key and exits with code 2.
 """
 from __future__ import annotations
 
@@ -24,7 +31,6 @@ from datetime import datetime, timezone
 
 import torch
 
-from .config import ConfigError
 from .schemas_explore import ExploreConfig
 
 
@@ -39,10 +45,10 @@ def speed_stats(qd: torch.Tensor, velocity_limit: torch.Tensor) -> dict:
 
 def run_explore(cfg: ExploreConfig) -> dict:
     """Run the exploration described by ``cfg``; return the metrics (also in metrics.json)."""
-    from .build import body_extras, build_arm, build_oscillator, camera_size, torch_dtype
+    from .build import body_extras, build_arm, build_oscillator, build_sim, camera_size, torch_dtype
     from .figures import fig3_exploration
     from .runs import Run, progress
-    from torch_aif.sim import SensorNoise, Simulator, exploration_ranges, joint_coverage
+    from torch_aif.sim import exploration_ranges, joint_coverage
 
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
@@ -52,14 +58,8 @@ def run_explore(cfg: ExploreConfig) -> dict:
     arm, camera = build_arm(cfg.robot, dtype, cfg.device)
     n = arm.n_dof
     s = cfg.sim
-    try:
-        sim = Simulator(arm, None, batch_shape=(), dt=float(s.dt), integrator=s.integrator,
-                        noise=SensorNoise(q=float(s.noise.q), qd=float(s.noise.qd), glitch_rate=float(s.noise.glitch_rate),
-                                         glitch_scale=float(s.noise.glitch_scale)),
-                        joint_limits=s.joint_limits, seed=int(cfg.seed if s.seed is None else s.seed),
-                        true_acceleration=False)
-    except (ValueError, TypeError) as e:
-        raise ConfigError(f"sim: {str(e).splitlines()[0]}") from None
+    rendered = s.engine == "mujoco"      # the built-in world needs no camera: projected afterwards
+    sim = build_sim(s, arm, camera if rendered else None, (), cfg.seed, true_acceleration=False)
     osc = build_oscillator(cfg.oscillator, arm, (), s.dt, cfg.seed, dtype, cfg.device, prefix="oscillator.")
     run_ = Run(cfg, "explore")
     run_.save_body(arm, camera, **body_extras(osc_options=osc.options))
@@ -70,6 +70,20 @@ def run_explore(cfg: ExploreConfig) -> dict:
     QD, TAU = torch.empty_like(Q), torch.zeros_like(Q)
     obs = sim.reset()
     Q[0], QD[0] = obs.q_true, obs.qd_true
+    # the MuJoCo world's camera: detections at every frame (k % camera_period == 0, reset included)
+    cp = int(s.camera_period)
+    det_v, det_vis, proj_v, frames = [], [], [], None
+    if rendered:
+        from torch_aif.sim.mujoco_world import CameraFrames
+        frames = CameraFrames(sim, period=0.05)
+
+    def camera_sample(k, obs):
+        if rendered and k % cp == 0:
+            det_v.append(obs.v.clone()), det_vis.append(bool(obs.visible)), proj_v.append(obs.v_true.clone())
+            if frames.due(k):
+                frames.record(obs)
+
+    camera_sample(0, obs)
     bar = progress(steps, cfg.progress, "explore")
     t0, c0 = time.perf_counter(), time.process_time()
     with torch.no_grad():
@@ -77,6 +91,7 @@ def run_explore(cfg: ExploreConfig) -> dict:
             tau = osc.step(obs.q, obs.qd) if osc.feedback else osc.step()   # encoders only
             obs = sim.step(tau)
             Q[k], QD[k], TAU[k] = obs.q_true, obs.qd_true, obs.tau
+            camera_sample(k, obs)
             if k % 1000 == 0:
                 bar.update(1000)
     sim_wall, sim_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -96,6 +111,18 @@ def run_explore(cfg: ExploreConfig) -> dict:
                window_grid_fraction=win["grid_fraction"], window_pair_grid_fraction=win["pair_grid_fraction"],
                window_pair_grid_fraction_min=win["pair_grid_fraction_min"],
                window_range_fraction=win["range_fraction"])
+    camera_metrics, camera_traj = {}, {}
+    if rendered:   # what the detector saw, against the pinhole projection (evaluation only)
+        Vd, Vp = torch.stack(det_v), torch.stack(proj_v)
+        seen = torch.tensor(det_vis)
+        err = (Vd - Vp)[seen].norm(dim=-1)
+        camera_metrics = {"frames": int(seen.numel()), "detected_fraction": float(seen.double().mean()),
+                          "detection_error_px_rms": float(err.square().mean().sqrt()) if err.numel() else float("nan")}
+        camera_traj = dict(t_frame=torch.arange(len(det_v), dtype=torch.float64) * cp * s.dt, v_detected=Vd,
+                           visible_detected=seen, v_projected=Vp)
+        v_img, vis_img = Vd, seen
+    else:
+        v_img, vis_img = v, visible
     metrics = {
         "steps": steps, "sim_time_s": steps * s.dt, "sim_wall_s": sim_wall, "steps_per_s": steps / sim_wall,
         "sim_cpu_s": sim_cpu,  # process CPU time: wall time inflates when other jobs share the cores
@@ -104,6 +131,7 @@ def run_explore(cfg: ExploreConfig) -> dict:
         "q_min": Q.min(0).values.tolist(), "q_max": Q.max(0).values.tolist(),
         **cov,
         **speed_stats(QD, arm.velocity_limit),
+        **camera_metrics,
     }
 
     # ---- outputs: figure, tensorboard, metrics, trajectory
@@ -120,11 +148,20 @@ def run_explore(cfg: ExploreConfig) -> dict:
                              "coverage/pair_grid_fraction": cov["window_pair_grid_fraction"],
                              "coverage/near_limit_fraction": cov["near_limit_fraction"],
                              "coverage/visible_fraction": metrics["visible_fraction"]})
+        if frames is not None:   # every 10th kept frame (every 0.5 s) as an image
+            for i in range(0, len(frames.frames), 10):
+                run_.writer.add_image("camera/frame", frames.frames[i], i * frames.every, dataformats="HWC")
     width, height = camera_size(camera)
-    fig = fig3_exploration(p_ee, v, visible, width, height,
-                           title=f"Fig. 3: Matsuoka exploration, {steps * s.dt:g} s "
+    if frames is not None:
+        frames.write_gif(run_.dir / "camera.gif")
+    fig = fig3_exploration(p_ee, v_img, vis_img, width, height,
+                           title=f"Fig. 3: {'MuJoCo, detected marker' if rendered else 'Matsuoka exploration'}, "
+                                 f"{steps * s.dt:g} s "
                                  f"(joint-pair grids {100 * cov['window_pair_grid_fraction']:.0f}% visited, "
                                  f"{100 * cov['near_limit_fraction']:.1f}% of the time within "
                                  f"{cfg.limit_margin:g} rad of a limit)")
     run_.figure("fig3/exploration", fig, steps, png="fig3_exploration.png")
-    return run_.finish(metrics, trajectory=dict(t=t, q=Q, qd=QD, tau=TAU, p_ee=p_ee, v=v, visible=visible))
+    if hasattr(sim, "close"):
+        sim.close()
+    return run_.finish(metrics, trajectory=dict(t=t, q=Q, qd=QD, tau=TAU, p_ee=p_ee, v=v, visible=visible,
+                                                **camera_traj))

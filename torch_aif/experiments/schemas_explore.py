@@ -43,6 +43,3 @@ class ExploreConfig:
         gt0(prefix, "limit_margin", self.limit_margin)
         if self.duration < self.sim.dt:
             raise ConfigError(f"{prefix}duration: must be >= sim.dt ({self.sim.dt}), got {self.duration}")
-        if self.sim.engine != "builtin":   # not silently ignored: explore has no camera to render
-            raise ConfigError(f"{prefix}sim.engine: explore runs on the built-in simulator only (it measures "
-                              f"joint coverage, no camera), got {self.sim.engine!r}; learn/reach/paper take sim=mujoco")
