@@ -493,16 +493,29 @@ def block_any_robot_governor(res: Results) -> str:
     """The exploration's speed governor (``oscillator.rule.max_speed=1``), off vs on, per robot
     and learner: ``results/any_robot/<robot>/paper_<kind>_gov.json`` beside the same protocol
     without it (``paper_<kind>.json`` there; the default arm's gp and mlp: ``results/paper_head/``)."""
+    return _off_on_columns(res, "gov", "governor")
+
+
+def block_any_robot_limits_learned(res: Results) -> str:
+    """The image goal's joint-limit weighting (``agent.image_limit_margin=0.2``) with learned
+    models, off vs on, per robot and learner: ``results/any_robot/<robot>/paper_<kind>_lim.json``
+    beside ``paper_<kind>.json`` (``bash results/any_robot/limits_commands.sh``)."""
+    return _off_on_columns(res, "lim", "joint-limit weighting")
+
+
+def _off_on_columns(res: Results, suffix: str, what: str) -> str:
+    """Paper-run columns in pairs, ``<what> off`` / ``on``: each
+    ``any_robot/<robot>/paper_<kind>_<suffix>.json`` after the same protocol without the option."""
     cols = []
-    for rel in res.glob("any_robot/*/paper_*_gov.json"):
-        robot, kind = rel.split("/")[1], rel.split("/")[-1][len("paper_"):-len("_gov.json")]
+    for rel in res.glob(f"any_robot/*/paper_*_{suffix}.json"):
+        robot, kind = rel.split("/")[1], rel.split("/")[-1][len("paper_"):-len(f"_{suffix}.json")]
         base = f"any_robot/{robot}/paper_{kind}"
         if robot == "default" and kind in ("gp", "mlp"):
             base = f"paper_head/paper_{kind}"
         label = f"{ROBOT_LABELS.get(robot, robot)}, {STRUCTURED_KINDS.get(kind, kind)}"
-        cols += [(f"{label}, governor off", base), (f"{label}, governor on", rel[:-len(".json")])]
+        cols += [(f"{label}, {what} off", base), (f"{label}, {what} on", rel[:-len(".json")])]
     if not cols:
-        raise MissingResult("missing results file: results/any_robot/<robot>/paper_<kind>_gov.json")
+        raise MissingResult(f"missing results file: results/any_robot/<robot>/paper_<kind>_{suffix}.json")
     return _paper_columns(res, cols)
 
 
@@ -899,11 +912,13 @@ def block_learning(res: Results) -> str:
 def block_mujoco(res: Results) -> str:
     """The paper protocol per world: one column per ``results/mujoco/<world>/paper_<kind>.json``
     (``<world>``: ``builtin`` = the project's simulator and pinhole camera, ``mujoco`` =
-    ``sim=mujoco``, rendered camera and marker detector)."""
-    labels = {"builtin": "built-in world", "mujoco": "MuJoCo world"}
+    ``sim=mujoco``, rendered camera and marker detector; ``mujoco_vd0``: the same world, the agent
+    reading the detector's frame-difference ``vd`` as instantaneous, ``agent.vd_window=0``)."""
+    labels = {"builtin": "built-in world", "mujoco": "MuJoCo world",
+              "mujoco_vd0": "MuJoCo world, `agent.vd_window=0`"}
     cols = []
     for kind in ("gp", "mlp", "lwpr", "structured"):
-        for world in ("builtin", "mujoco"):
+        for world in ("builtin", "mujoco_vd0", "mujoco"):
             for s in _paper_stems(res, f"mujoco/{world}/paper_{kind}.json"):
                 cols.append((f"{STRUCTURED_KINDS.get(kind, kind)}, {labels[world]}", s))
     if not cols:
