@@ -499,18 +499,20 @@ def block_any_robot_governor(res: Results) -> str:
 def block_any_robot_limits_learned(res: Results) -> str:
     """The image goal's joint-limit weighting (``agent.image_limit_margin=0.2``) with learned
     models, off vs on, per robot and learner: ``results/any_robot/<robot>/paper_<kind>_lim.json``
-    beside ``paper_<kind>.json`` (``bash results/any_robot/limits_commands.sh``)."""
-    return _off_on_columns(res, "lim", "joint-limit weighting")
+    beside ``paper_<kind>_limoff.json``, the same protocol at the same commit without it
+    (``bash results/any_robot/limits_commands.sh``)."""
+    return _off_on_columns(res, "lim", "joint-limit weighting", off_suffix="limoff")
 
 
-def _off_on_columns(res: Results, suffix: str, what: str) -> str:
+def _off_on_columns(res: Results, suffix: str, what: str, off_suffix: str = "") -> str:
     """Paper-run columns in pairs, ``<what> off`` / ``on``: each
-    ``any_robot/<robot>/paper_<kind>_<suffix>.json`` after the same protocol without the option."""
+    ``any_robot/<robot>/paper_<kind>_<suffix>.json`` after the same protocol without the option,
+    ``paper_<kind>.json`` (or ``paper_<kind>_<off_suffix>.json``)."""
     cols = []
     for rel in res.glob(f"any_robot/*/paper_*_{suffix}.json"):
         robot, kind = rel.split("/")[1], rel.split("/")[-1][len("paper_"):-len(f"_{suffix}.json")]
-        base = f"any_robot/{robot}/paper_{kind}"
-        if robot == "default" and kind in ("gp", "mlp"):
+        base = f"any_robot/{robot}/paper_{kind}" + (f"_{off_suffix}" if off_suffix else "")
+        if robot == "default" and kind in ("gp", "mlp") and not off_suffix:
             base = f"paper_head/paper_{kind}"
         label = f"{ROBOT_LABELS.get(robot, robot)}, {STRUCTURED_KINDS.get(kind, kind)}"
         cols += [(f"{label}, {what} off", base), (f"{label}, {what} on", rel[:-len(".json")])]
@@ -981,6 +983,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_speed": block_any_robot_speed,
     "any_robot_noisy": block_any_robot_noisy,
     "any_robot_limits": block_any_robot_limits,
+    "any_robot_limits_learned": block_any_robot_limits_learned,
     "noisy_online": block_noisy_online,
     "noisy_online_lr": block_noisy_online_lr,
     "noisy_online_g_v": block_noisy_online_g_v,
