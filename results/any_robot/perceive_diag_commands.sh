@@ -9,7 +9,8 @@ cd "$(dirname "$0")/../.."
 # name:overrides (comma-separated); the terms of the free energy switched off one by one
 for v in nit4:agent.n_iter=4 nit8:agent.n_iter=8 ph0.002:agent.p_h=0.002 ph0.0002:agent.p_h=0.0002 \
     ph0:agent.p_h=0 novis:agent.p_v=0,agent.p_vd=0 novd:agent.p_vd=0 ph0_novd:agent.p_h=0,agent.p_vd=0 \
-    enc:agent.p_h=0,agent.p_v=0,agent.p_vd=0; do
+    enc:agent.p_h=0,agent.p_v=0,agent.p_vd=0 ph10_pvd10:agent.p_h=0.002,agent.p_vd=0.0001 \
+    ph100_pvd100:agent.p_h=0.0002,agent.p_vd=0.00001; do
   name=${v%%:*}
   python train/perceive.py robot=ur5 predictor=analytic duration=2.0 $(echo "${v#*:}" | tr , ' ') progress=false figures=false name=ur5_$name
   cp runs/perceive/ur5_$name/metrics.json results/any_robot/ur5/perceive_analytic_$name.json
