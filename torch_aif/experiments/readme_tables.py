@@ -767,6 +767,27 @@ def block_any_robot_noisy(res: Results) -> str:
                      "median final error (rad)", "max final error (rad)"], rows)
 
 
+def block_any_robot_explore_seeds(res: Results) -> str:
+    """The exploration (60 s, one arm, the default oscillator) over seeds: seed 0 from
+    ``results/any_robot/<robot>/explore.json`` (``train/robots.py``), seeds 1-3 from
+    ``explore_seed<k>.json`` (``bash results/any_robot/explore_seeds_commands.sh``); issue 10's
+    targets: >= 80 % of the joint-pair grids visited, <= 5 % of the time within 0.05 of a limit."""
+    rows = []
+    for rel in res.glob("any_robot/*/explore_seed1.json"):
+        robot = rel.split("/")[1]
+        files = [f"any_robot/{robot}/explore.json"] + sorted(res.glob(f"any_robot/{robot}/explore_seed*.json"))
+        ms = [res.json(f) for f in files]
+        grid = [m["window_pair_grid_fraction"] for m in ms]
+        near = [m["near_limit_fraction"] for m in ms]
+        both = sum(g >= 0.8 and n <= 0.05 for g, n in zip(grid, near))
+        rows.append([ROBOT_LABELS.get(robot, robot), ", ".join(pct(g) for g in grid),
+                     ", ".join(pct(n) for n in near), f"{both}/{len(ms)}"])
+    if not rows:
+        raise MissingResult("missing results file: results/any_robot/<robot>/explore_seed1.json")
+    return markdown(["robot", "joint-pair grids visited, seeds 0, 1, 2, 3",
+                     "time within 0.05 of a limit, seeds 0, 1, 2, 3", "seeds meeting both targets"], rows)
+
+
 def block_any_robot_limits(res: Results) -> str:
     """Image goals with the analytic models, the image goal's joint-limit weighting off
     (``reach_image_analytic.json``, ``train/robots.py``) and on
@@ -983,6 +1004,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_speed": block_any_robot_speed,
     "any_robot_noisy": block_any_robot_noisy,
     "any_robot_limits": block_any_robot_limits,
+    "any_robot_explore_seeds": block_any_robot_explore_seeds,
     "any_robot_limits_learned": block_any_robot_limits_learned,
     "noisy_online": block_noisy_online,
     "noisy_online_lr": block_noisy_online_lr,
