@@ -79,7 +79,9 @@ def run_explore(cfg: ExploreConfig) -> dict:
 
     def camera_sample(k, obs):
         if rendered and k % cp == 0:
-            det_v.append(obs.v.clone()), det_vis.append(bool(obs.visible)), proj_v.append(obs.v_true.clone())
+            det_v.append(obs.v.clone())
+            det_vis.append(bool(obs.visible))
+            proj_v.append(obs.v_true.clone())
             if frames.due(k):
                 frames.record(obs)
 

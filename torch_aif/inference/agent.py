@@ -230,10 +230,11 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
     non-finite sensor value is: that joint's efference copy is the agent's own last action.
     """
     a_eff = state.a if applied is None else torch.where(torch.isfinite(applied), applied, state.a)
+    vd_window = float(cfg.vd_window or 0.0)   # None (no world given) reads as 0
     belief, F, terms = belief_update(
         Belief(state.mu, state.mu1, state.mu2), a_eff, sample, g_v, h, prec,
         (cfg.k0, cfg.k1, cfg.k2), cfg.dt, cfg.n_iter, goals, cfg.jvp, scheme=cfg.scheme,
-        huber=float(cfg.sensor_huber), vd_window=float(cfg.vd_window or 0.0))
+        huber=float(cfg.sensor_huber), vd_window=vd_window)
     a = a_eff
     if cfg.act:
         if cfg.action_direct and cfg.gn_gain > 0 and prec.get("h") is not None:
@@ -242,7 +243,7 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
         if cfg.action_sensory != "none" and cfg.k_a > 0:
             a = a - cfg.dt * cfg.k_a * sensory_action_gradient(
                 belief, a_eff, sample, g_v, h, prec, cfg.action_sensory, cfg.sensory_c, cfg.dt_a,
-                cfg.jvp, float(cfg.sensor_huber), float(cfg.vd_window or 0.0))
+                cfg.jvp, float(cfg.sensor_huber), vd_window)
         a = saturate(a, limit)
     finite = (torch.isfinite(belief.mu) & torch.isfinite(belief.mu1) & torch.isfinite(belief.mu2)
               & torch.isfinite(a)).all(-1)
