@@ -25,16 +25,20 @@ Variant ``eager_autograd_belief``: the eager agent with ``h``'s input VJP hidden
 (:class:`~torch_aif.learners.AutogradBeliefGradient`: the belief gradient by autograd through
 ``h`` inside ``torch.func.grad``, the route before issue 13; ``dh/da`` still the model's), against
 ``eager`` (``h.value_and_input_vjp``: one evaluation and one closed-form VJP per step).
+Suffix ``+implicit`` on any variant: the belief step ``scheme="implicit", predict_jerk=True``
+(its Gauss-Newton curvature and ``3n x 3n`` solve per sub-step) in place of the default.
 
     python bench/bench_agent.py                       # eager vs compiled, batch 1 + sweep
     python bench/bench_agent.py --variants eager,compiled,inductor_blas,dynamo,skip_guards --batches ''
     python bench/bench_agent.py --h mlp,gp --joints 2 --batches ''   # GP models beside the MLPs, batch 1
     python bench/bench_agent.py --h inertial --variants eager,eager_autograd --batches 32 --threads 1 --sweep-all
     python bench/bench_agent.py --h inertial --variants eager,eager_autograd_belief --batches 32 --threads 1 --sweep-all
+    python bench/bench_agent.py --h analytic --variants eager,eager+implicit,compiled,compiled+implicit --batches ''
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import time
@@ -77,7 +81,12 @@ def gp_like(net: nn.Module, d_in: int, d_out: int, support: int, seed: int = 0):
 def make_agent(variant: str, g_v, h, cfg: AgentConfig):
     """``eager``: the readable ActiveInferenceAgent. The others are FastAgent (the same
     agent_step, compiled) with different settings; ``compiled`` is FastAgent's default
-    (backend="inductor": traced once, whole step fused, called without Dynamo)."""
+    (backend="inductor": traced once, whole step fused, called without Dynamo). A variant with
+    the suffix ``+implicit`` (``eager+implicit``, ``compiled+implicit``) runs the belief step of
+    ``scheme="implicit", predict_jerk=True`` (``updates.belief_update``) instead of the default."""
+    if variant.endswith("+implicit"):
+        cfg = dataclasses.replace(cfg, scheme="implicit", predict_jerk=True)
+        variant = variant[:-len("+implicit")]
     base = {"allow_buffer_reuse": False}       # required by dynamo (see fast.DEFAULT_INDUCTOR_OPTIONS)
     decompose = {"post_grad_fusion_options": {"decompose_mm_pass": {}}}
     if variant == "eager":

@@ -560,3 +560,18 @@ def test_public_fallback_when_inductor_internals_differ(monkeypatch):
     assert len(fast._graphs) >= 1 and all(e.raw is None for e in fast._graphs.values())
     _assert_rows_close(rows, rtol=1e-9, atol=1e-10)
     assert rows[-1][0].abs().max() > 1e-3
+
+
+@pytest.mark.slow
+def test_implicit_scheme_traces_and_matches_eager():
+    # the Gauss-Newton curvature (a vmap over the VJP of every standardised error), the 6 x 6
+    # Cholesky solve and the model's jerk in the prediction, traced; tolerance: the solve's
+    # matrix has entries up to dt' k2 |H| (k2 = 2e4), and the action multiplies by dt gn_gain
+    g_v, h = _models(torch.float64)
+    cfg = AgentConfig(torque_limit=[2.0, 2.0], scheme="implicit", predict_jerk=True, n_iter=2)
+    eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    for ag in (eager, fast):
+        ag.reset(torch.full((2, 2), 0.2, dtype=torch.float64))
+        ag.set_goal(v_star=torch.tensor([310.0, 250.0], dtype=torch.float64))
+    _one_thread(_steps_match, eager, fast, _observations((2,), torch.float64, 6, seed=8), tol=1e-7)

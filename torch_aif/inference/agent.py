@@ -24,7 +24,7 @@ from torch import nn
 from .epoch import CountsChanges
 from .free_energy import Belief, Precisions, SensorSample, as_sensor_sample
 from .goals import GOAL_FORMS, ImageGoal, JointGoal, _Goal
-from .updates import belief_update, direct_action_step, saturate, sensory_action_gradient
+from .updates import SCHEMES, belief_update, direct_action_step, saturate, sensory_action_gradient
 
 Tensor = torch.Tensor
 
@@ -50,7 +50,11 @@ class AgentConfig(CountsChanges):
     ``gn_damping`` (relative Tikhonov damping of the Gauss-Newton step), ``scheme``.
 
     Belief update (Eq. 16): ``dt`` [s], ``n_iter`` sub-steps per sensor sample, ``scheme`` in
-    ``predict_correct | euler`` (see ``updates.belief_update``), rates ``k0, k1, k2`` per order (``k2`` large because the ``h`` term is stiff, DESIGN.md section 5).
+    ``predict_correct | euler | implicit`` (see ``updates.belief_update``; ``implicit``: the
+    descent linearly implicit in the free energy's Gauss-Newton curvature, stable at any speed),
+    rates ``k0, k1, k2`` per order (``k2`` large because the ``h`` term is stiff, DESIGN.md
+    section 5). ``predict_jerk``: the prediction also moves ``mu2`` by the model's change of
+    ``h`` along the predicted motion (``D mu2 = dh/dt`` instead of 0).
 
     Action: ``act`` (False = perception only; the agent then returns the applied torque),
     ``action_direct`` (damped Gauss-Newton step through ``h``, gain ``gn_gain``, relative damping
@@ -97,6 +101,7 @@ class AgentConfig(CountsChanges):
     dt: float = 1e-3
     n_iter: int = 1
     scheme: str = "predict_correct"
+    predict_jerk: bool = False
     k0: float = 1.0
     k1: float = 1.0
     k2: float = 2e4
@@ -183,8 +188,10 @@ class AgentConfig(CountsChanges):
             bad("action_sensory", "must be 'none', 'identity' or 'forward'")
         if self.goal_form not in GOAL_FORMS:
             bad("goal_form", f"must be one of {GOAL_FORMS}")
-        if self.scheme not in ("predict_correct", "euler"):
-            bad("scheme", "must be 'predict_correct' or 'euler'")
+        if self.predict_jerk and self.scheme == "euler":
+            bad("predict_jerk", "needs scheme 'predict_correct' or 'implicit' (euler does not predict)")
+        if self.scheme not in SCHEMES:
+            bad("scheme", "must be one of " + ", ".join(repr(x) for x in SCHEMES))
         if self.jvp not in ("forward", "reverse"):
             bad("jvp", "must be 'forward' or 'reverse'")
         if self.divergence not in ("flag", "raise"):
@@ -234,7 +241,8 @@ def agent_step(state: AgentState, sample: SensorSample, g_v, h, prec: dict, goal
     belief, F, terms = belief_update(
         Belief(state.mu, state.mu1, state.mu2), a_eff, sample, g_v, h, prec,
         (cfg.k0, cfg.k1, cfg.k2), cfg.dt, cfg.n_iter, goals, cfg.jvp, scheme=cfg.scheme,
-        huber=float(cfg.sensor_huber), vd_window=vd_window)
+        huber=float(cfg.sensor_huber), vd_window=vd_window, predict_jerk=cfg.predict_jerk,
+        previous_action=state.a)
     a = a_eff
     if cfg.act:
         if cfg.action_direct and cfg.gn_gain > 0 and prec.get("h") is not None:

@@ -458,6 +458,46 @@ def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v,
     return terms
 
 
+def free_energy_residuals(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
+                          prec: dict, goals: Sequence = (), jvp_mode: str = "reverse",
+                          vd_window: float = 0.0) -> dict:
+    """The standardised prediction errors ``dict name -> z (..., k)``, ``z = sqrt(P) e``.
+
+    The same terms, in the same order, as :func:`free_energy_terms` (``huber = 0``), with
+    ``1/2 |z|^2`` equal to each term's energy: ``q, qd`` ``(..., n)``, ``v, vd`` ``(..., d_v)``,
+    ``h`` ``(..., n)`` (``z_h = sqrt(P_h) (mu2 - h(a, mu, mu1))``), one entry per goal
+    (:meth:`~torch_aif.inference.goals._Goal.residual`). A masked-out sample's residual is 0.
+    What the Gauss-Newton curvature ``J_z^T J_z`` of the belief step is built from
+    (:func:`~torch_aif.inference.updates.belief_curvature`). Pure tensor function.
+    """
+    mu, mu1, mu2 = belief
+
+    def z(key, pred):
+        e = prec[key].sqrt() * (getattr(sample, key) - pred)
+        m = getattr(sample, "m_" + key)
+        return e if m is None else torch.where(m.unsqueeze(-1), e, torch.zeros_like(e))
+
+    out = {}
+    if prec.get("q") is not None and sample.q is not None:
+        out["q"] = z("q", mu)
+    if prec.get("qd") is not None and sample.qd is not None:
+        out["qd"] = z("qd", mu1)
+    use_v = prec.get("v") is not None and sample.v is not None
+    use_vd = prec.get("vd") is not None and sample.vd is not None
+    if use_vd:
+        v_pred, vd_pred = visual_prediction(g_v, mu, mu1, mu2, jvp_mode, vd_window)
+        out["vd"] = z("vd", vd_pred)
+    elif use_v:
+        v_pred = g_v(mu)
+    if use_v:
+        out["v"] = z("v", v_pred)
+    if prec.get("h") is not None:
+        out["h"] = prec["h"].sqrt() * (mu2 - h(h_input(action, mu, mu1)))
+    for goal in goals:
+        out[goal.name] = goal.residual(belief, g_v, jvp_mode)
+    return out
+
+
 def _check_belief(belief, action):
     if not isinstance(belief, Belief):
         if isinstance(belief, Sequence) and len(belief) == 3:

@@ -128,16 +128,25 @@ class _Goal(CountsChanges):
     def direction(self, mu: Tensor, g_v, jvp_mode: str) -> Tensor:
         raise NotImplementedError
 
-    def energy(self, belief: Belief, g_v, jvp_mode: str = "reverse") -> Tensor:
-        """The goal term ``(...)`` (see the module docstring for the two forms)."""
+    def error(self, belief: Belief, g_v, jvp_mode: str = "reverse") -> Tensor:
+        """The goal's prediction error ``e (..., n)`` (attractor) or ``(..., n | d_v)`` (static):
+        the term is ``1/2 P |e|^2``."""
         mu, mu1, mu2 = belief
         if self.form == "attractor":
             desired = attractor_acceleration(self.direction(mu, g_v, jvp_mode), mu1, self.kp, self.kd,
                                              self.max_speed, self.max_accel)
-            e = mu2 - desired
-        else:
-            e = self.static_error(mu, g_v)
+            return mu2 - desired
+        return self.static_error(mu, g_v)
+
+    def energy(self, belief: Belief, g_v, jvp_mode: str = "reverse") -> Tensor:
+        """The goal term ``(...)`` (see the module docstring for the two forms)."""
+        e = self.error(belief, g_v, jvp_mode)
         return 0.5 * self.precision * (e * e).sum(-1)
+
+    def residual(self, belief: Belief, g_v, jvp_mode: str = "reverse") -> Tensor:
+        """The standardised error ``sqrt(P) e``, so that the term is ``1/2 |residual|^2``
+        (what the Gauss-Newton curvature of ``updates.belief_curvature`` differentiates)."""
+        return (self.precision ** 0.5) * self.error(belief, g_v, jvp_mode)
 
     def prepare(self, mu: Tensor) -> "_Goal":
         """Reset the goal's own state for a belief ``mu (..., n)`` (none here; see JointGoal)."""

@@ -4,7 +4,9 @@ Pure tensor functions (no host syncs, no data-dependent Python branching; branch
 configuration), differentiated with ``torch.func`` so they also run under ``vmap`` / compile.
 
 * :func:`belief_update` -- paper Eq. 16, ``mu~ <- mu~ + dt (D mu~ - K dF/dmu~)`` with
-  ``D (mu, mu1, mu2) = (mu1, mu2, 0)`` and one rate per order ``K = (k0, k1, k2)``.
+  ``D (mu, mu1, mu2) = (mu1, mu2, 0)`` and one rate per order ``K = (k0, k1, k2)``; its
+  ``scheme="implicit"`` takes the descent part linearly implicit in the Gauss-Newton curvature of
+  :func:`belief_curvature`.
 * :func:`sensory_action_gradient` -- paper Eq. 21, ``(ds/da)^T dF/ds`` with ``dF/ds = P_k e_k``.
 * :func:`direct_action_step` -- the dynamics path ``dF/da = -P_h (dh/da)^T e_h`` taken as a
   damped Gauss-Newton step (DESIGN.md section 5).
@@ -16,8 +18,8 @@ from typing import Optional, Sequence
 
 import torch
 
-from .free_energy import (Belief, SensorSample, free_energy_terms, h_and_action_jacobian, h_input,
-                          visual_prediction)
+from .free_energy import (Belief, SensorSample, free_energy_residuals, free_energy_terms,
+                          h_and_action_jacobian, h_input, visual_prediction)
 from .linalg import spd_solve
 
 Tensor = torch.Tensor
@@ -73,10 +75,78 @@ def belief_gradient(belief: Belief, action: Tensor, sample: SensorSample, g_v, h
     return Belief(grads[0] - gx[..., n:2 * n], grads[1] - gx[..., 2 * n:], grads[2]), F, terms
 
 
+SCHEMES = ("predict_correct", "euler", "implicit")
+
+#: the sensory terms, whose Huber energies weight the Gauss-Newton curvature (IRLS weights)
+_SENSORY = ("q", "qd", "v", "vd")
+
+
+def belief_curvature(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, prec: dict,
+                     goals: Sequence = (), jvp_mode: str = "reverse", huber: float = 0.0,
+                     vd_window: float = 0.0) -> Tensor:
+    """Gauss-Newton curvature ``H (..., 3n, 3n)`` of ``F`` in the belief ``x = cat(mu, mu1, mu2)``.
+
+    With the standardised errors ``z(x)`` of every term (:func:`free_energy_residuals`,
+    ``F = 1/2 |z|^2`` for quadratic energies) and their Jacobian ``J_z = dz/dx (..., m, 3n)``
+    (``m`` reverse-mode rows, :func:`torch.func.vmap` over the VJP),
+
+        H = J_z^T W J_z,
+
+    ``W = I`` for quadratic energies; with ``huber = c > 0`` a sensory row gets the Huber
+    energy's IRLS weight ``w_i = min(1, c / |z_i|)`` (its curvature is 0 beyond ``c`` and the
+    weight is the secant's). ``H`` is the Hessian of ``F`` where every residual is 0 (for
+    example the true state with exact models and noise-free sensors) and positive semi-definite
+    everywhere. Every term differentiates through its model by autograd here (a model's known
+    VJP is not used). Shapes: ``belief`` ``(..., n)`` each.
+    """
+    mu = belief.mu
+    n = mu.shape[-1]
+    x = torch.cat(torch.broadcast_tensors(*belief), -1)
+
+    def residuals(x):
+        b = Belief(x[..., :n], x[..., n:2 * n], x[..., 2 * n:])
+        zs = free_energy_residuals(b, action, sample, g_v, h, prec, goals, jvp_mode, vd_window)
+        return torch.cat(list(zs.values()), -1), zs
+
+    z, vjp_fn, zs = torch.func.vjp(residuals, x, has_aux=True)
+    m = z.shape[-1]
+    eye = torch.eye(m, dtype=z.dtype, device=z.device)
+    cot = eye.reshape(m, *([1] * (z.dim() - 1)), m).expand(m, *z.shape)   # (m, ..., m)
+    J = torch.movedim(torch.func.vmap(vjp_fn)(cot)[0], 0, -2)              # (..., m, 3n)
+    if huber > 0.0:
+        w = [torch.clamp(huber / zk.abs().clamp_min(1e-30), max=1.0) if key in _SENSORY
+             else torch.ones_like(zk) for key, zk in zs.items()]
+        J = J * torch.cat(w, -1).sqrt().unsqueeze(-1)
+    return J.transpose(-1, -2) @ J
+
+
+def implicit_descent(g: Belief, H: Tensor, rates: tuple, dts: float) -> Belief:
+    """The linearly implicit (Rosenbrock-Euler) step of the gradient flow ``x' = -K dF/dx``:
+
+        (I + dt' K H) delta = -dt' K g,
+
+    ``x = cat(mu, mu1, mu2)``, ``K = diag(k0, k1, k2)`` per order, ``g = dF/dx`` and ``H`` its
+    Gauss-Newton curvature (:func:`belief_curvature`). Solved in the symmetric form
+    ``delta = S y``, ``(I + dt' S H S) y = -dt' S g`` with ``S = K^(1/2)`` (SPD, a Cholesky
+    solve). For ``dt' |K H| << 1`` it is the explicit step ``-dt' K g``; along a direction of
+    large curvature it moves at most to the minimum of the local quadratic model, whatever the
+    step, where the explicit step overshoots once ``dt' k lambda > 2``. Returns ``delta`` as a
+    Belief of ``(..., n)`` parts.
+    """
+    n = g.mu.shape[-1]
+    s = torch.cat([torch.full_like(g.mu, float(k) ** 0.5) for k in rates], -1)     # (..., 3n)
+    gx = torch.cat(tuple(g), -1)
+    eye = torch.eye(3 * n, dtype=H.dtype, device=H.device)
+    A = eye + dts * (s.unsqueeze(-1) * H * s.unsqueeze(-2))
+    d = s * spd_solve(A, -dts * s * gx)
+    return Belief(d[..., :n], d[..., n:2 * n], d[..., 2 * n:])
+
+
 def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, prec: dict,
                   rates: tuple, dt: float, n_iter: int = 1, goals: Sequence = (),
                   jvp_mode: str = "reverse", shift: bool = True, scheme: str = "predict_correct",
-                  huber: float = 0.0, vd_window: float = 0.0):
+                  huber: float = 0.0, vd_window: float = 0.0, predict_jerk: bool = False,
+                  previous_action: Optional[Tensor] = None):
     """Paper Eq. 16, ``mu~' = D mu~ - K dF/dmu~``, over ``dt`` in ``n_iter`` sub-steps of ``dt/n_iter``.
 
     ``scheme="predict_correct"`` (default): each sub-step first moves the belief along its own
@@ -93,6 +163,29 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
     rate of change (measured on the default arm: RMSE ``mu - q`` ~3e-3 rad, ``mu1 - qd`` ~1.5e-2
     rad/s); predicting first removes that lag. Both are consistent discretizations of Eq. 16.
 
+    ``scheme="implicit"``: the prediction of ``predict_correct``, then the descent taken linearly
+    implicit, ``(I + dt' K H) delta = -dt' K dF/dmu~`` with ``H`` the Gauss-Newton curvature of
+    ``F`` at the predicted belief (:func:`belief_curvature`, :func:`implicit_descent`). The
+    explicit descent is stable only while ``dt' k lambda_max(H) < 2``, and the curvature of the
+    ``h`` and ``vd`` terms in ``mu`` grows with the joint speeds (Coriolis terms, the image
+    Jacobian's derivative): sized at rest, the rate is unstable at speed (the UR5 exploring at
+    ~25 rad/s). The implicit step is stable at any curvature and equals the explicit one where
+    the curvature is small; it costs one Jacobian of all standardised errors (``m`` reverse
+    passes) and a ``3n x 3n`` Cholesky solve per sub-step.
+
+    ``predict_jerk`` (``predict_correct`` and ``implicit``): the prediction moves ``mu2`` too, by
+    the model's own change of acceleration along the predicted motion,
+    ``mu2 <- mu2 + h(a, mu+, mu1+) - h(a_prev, mu, mu1)`` (``D mu2 = dh/dt`` instead of 0; ``mu2``'s
+    offset from ``h``, which the goals and sensors set, is kept). ``a_prev`` (``previous_action``,
+    default ``action``) is the torque the belief's ``mu2`` was consistent with before this
+    interval: the agent passes its state's action (when perceiving, the last interval's efference
+    copy, so the step of the torque is predicted too; when acting, the action it chose, which its
+    Gauss-Newton step made ``h`` agree with ``mu2``). Without it the prediction holds
+    ``mu2``, so after every sub-step ``e_h`` carries the arm's jerk times ``dt'``, and where
+    ``dh/dmu`` is large (at speed) the cheapest way for the descent to remove it is to move
+    ``mu`` away from the encoders (see ``results/any_robot/ur5/``). Two more evaluations of ``h``
+    per sub-step.
+
     ``action`` is the torque applied over this interval (efference copy, fed to ``h``).
     All sub-steps see the same sensor sample. ``shift=False`` drops the ``D mu~`` term (pure
     gradient descent on ``F``, for static inference and tests). Returns ``(belief, F, terms)``
@@ -100,19 +193,40 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
     ``huber``: robust sensory energies (``free_energy.gaussian_energy``); ``vd_window``: what the
     camera's ``vd`` is (``free_energy.visual_prediction``). Shapes ``(..., n)``.
     """
-    if scheme not in ("predict_correct", "euler"):
-        raise ValueError(f"scheme must be 'predict_correct' or 'euler', got {scheme!r}")
+    if scheme not in SCHEMES:
+        raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+    if predict_jerk and scheme == "euler":
+        raise ValueError("predict_jerk needs a predicting scheme ('predict_correct' or 'implicit'), "
+                         "got scheme='euler'")
+    jerk = predict_jerk and shift and prec.get("h") is not None
     k0, k1, k2 = rates
     dts = dt / n_iter
     F, terms = None, None
-    for _ in range(n_iter):
+    a_prev = action if previous_action is None else previous_action
+    for i in range(n_iter):
         mu, mu1, mu2 = belief
         if shift and scheme == "predict_correct":
-            belief = Belief(mu + dts * mu1, mu1 + dts * mu2, mu2)
+            mu_p, mu1_p = mu + dts * mu1, mu1 + dts * mu2
+            if jerk:
+                mu2 = mu2 + (h(h_input(action, mu_p, mu1_p))
+                             - h(h_input(a_prev if i == 0 else action, mu, mu1)))
+            belief = Belief(mu_p, mu1_p, mu2)
+            mu, mu1, mu2 = belief
+        elif shift and scheme == "implicit" and i == 0:
+            # to the sample's time in one move, to the belief's own order
+            mu_p, mu1_p = mu + dt * mu1 + (0.5 * dt * dt) * mu2, mu1 + dt * mu2
+            if jerk:
+                mu2 = mu2 + (h(h_input(action, mu_p, mu1_p)) - h(h_input(a_prev, mu, mu1)))
+            belief = Belief(mu_p, mu1_p, mu2)
             mu, mu1, mu2 = belief
         g, F, terms = belief_gradient(belief, action, sample, g_v, h, prec, goals, jvp_mode, huber,
                                       vd_window)
-        if shift and scheme == "euler":
+        if scheme == "implicit":
+            H = belief_curvature(belief, action, sample, g_v, h, prec, goals, jvp_mode, huber,
+                                 vd_window)
+            d = implicit_descent(g, H, rates, dts)
+            belief = Belief(mu + d.mu, mu1 + d.mu1, mu2 + d.mu2)
+        elif shift and scheme == "euler":
             belief = Belief(mu + dts * (mu1 - k0 * g.mu), mu1 + dts * (mu2 - k1 * g.mu1),
                             mu2 - dts * k2 * g.mu2)
         else:
