@@ -9,6 +9,8 @@ p_h: 0.02
 k0: 1.0
 k1: 1.0
 k2: 20000.0
+scheme: predict_correct  # belief step: predict_correct | euler | implicit (the descent implicit in F's Gauss-Newton curvature: stable at any speed)
+predict_jerk: false      # true: the prediction moves mu2 by the model's change of h over the step; with scheme=implicit the belief tracks the UR5 at ~25 rad/s (README: the belief step at speed; opt-in)
 act: true
 action_direct: true
 gn_gain: 10000.0

@@ -788,6 +788,63 @@ def block_any_robot_explore_seeds(res: Results) -> str:
                      "time within 0.05 of a limit, seeds 0, 1, 2, 3", "seeds meeting both targets"], rows)
 
 
+#: the belief steps of the perceive_scheme tables: (file name, label), in row order; rows whose
+#: files do not exist are left out (the ablation ran on two robots only)
+PERCEIVE_SCHEMES = (("default", "default"), ("jerk", "`predict_jerk` alone"),
+                    ("implicit_nojerk", "`implicit` alone"), ("implicit", "`implicit` + `predict_jerk`"))
+
+
+def _perceive_scheme_table(res: Results, stem: str, learned_models: bool = False,
+                           learners: tuple = ()) -> str:
+    """A row per robot and belief step of ``any_robot/<robot>/<stem>_<step>.json``; with
+    ``learners`` (``(stem, label), ...``) a row per robot, learner and step instead."""
+    rows, want = [], stem or learners[0][0]
+    cases = [(rel, stem, "") for rel in res.glob(f"any_robot/*/{stem}_default.json")] if not learners else [
+        (rel, st, f", {lab}") for st, lab in learners for rel in res.glob(f"any_robot/*/{st}_default.json")]
+    for rel, st, tag in cases:
+        robot = rel.split("/")[1]
+        for name, label in PERCEIVE_SCHEMES:
+            f = f"any_robot/{robot}/{st}_{name}.json"
+            if name != "default" and not (res.root / f).is_file():
+                continue
+            m = res.json(f)
+            b = res.json(f.replace(".json", "_belief.json"))
+            lost = sum(x is not None for x in b["first_lost_s"])
+            learned = [f"{sig(m['learn_nmse_g_v'])} / {sig(m['learn_nmse_h'])}"] if learned_models else []
+            rows.append([ROBOT_LABELS.get(robot, robot) + tag, label, *learned, sig(m["rmse_q"]),
+                         ", ".join(sig(x) for x in b["rmse_q_per_arm"]), sig(m["rmse_qd"]),
+                         pct(m["nrmse_qdd"]), f"{lost}/{len(b['first_lost_s'])}",
+                         f"{m['wall_time_s']:.0f} s"])
+    if not rows:
+        raise MissingResult(f"missing results file: results/any_robot/<robot>/{want}_default.json")
+    return markdown(["robot", "belief step",
+                     *(["held-out nMSE `g_v` / `h` (learned in the run)"] if learned_models else []),
+                     "RMSE `mu - q` after 1 s (target < 0.01 rad)",
+                     "per arm", "RMSE `mu1 - qd` [rad/s]", "RMSE `mu2 - qdd` / spread of `qdd`",
+                     "arms ever 0.05 rad off after tracking", "wall time"], rows)
+
+
+def block_any_robot_perceive_scheme(res: Results) -> str:
+    """The perceive stage (analytic models, 2 s, 4 arms) per belief step:
+    ``results/any_robot/<robot>/perceive_scheme_<step>.json`` and their ``_belief.json`` per-arm
+    summaries (``bash results/any_robot/perceive_scheme_commands.sh``, the ablation rows
+    ``perceive_scheme_ablation_commands.sh``)."""
+    return _perceive_scheme_table(res, "perceive_scheme")
+
+
+def block_any_robot_perceive_scheme_learned(res: Results) -> str:
+    """The same with ``g_v=projective h=inertial`` learned in the run:
+    ``perceive_scheme_learned_<step>.json`` (``perceive_scheme_learned_commands.sh``)."""
+    return _perceive_scheme_table(res, "perceive_scheme_learned", learned_models=True)
+
+
+def block_any_robot_perceive_scheme_paper_learners(res: Results) -> str:
+    """The same on the default arm with the paper's learners learned in the run:
+    ``perceive_scheme_<mlp|gp>_<step>.json`` (``perceive_scheme_paper_learners_commands.sh``)."""
+    return _perceive_scheme_table(res, "", learned_models=True,
+                                  learners=(("perceive_scheme_mlp", "mlp"), ("perceive_scheme_gp", "gp")))
+
+
 def block_any_robot_limits(res: Results) -> str:
     """Image goals with the analytic models, the image goal's joint-limit weighting off
     (``reach_image_analytic.json``, ``train/robots.py``) and on
@@ -1006,6 +1063,9 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_limits": block_any_robot_limits,
     "any_robot_explore_seeds": block_any_robot_explore_seeds,
     "any_robot_limits_learned": block_any_robot_limits_learned,
+    "any_robot_perceive_scheme": block_any_robot_perceive_scheme,
+    "any_robot_perceive_scheme_learned": block_any_robot_perceive_scheme_learned,
+    "any_robot_perceive_scheme_paper_learners": block_any_robot_perceive_scheme_paper_learners,
     "noisy_online": block_noisy_online,
     "noisy_online_lr": block_noisy_online_lr,
     "noisy_online_g_v": block_noisy_online_g_v,
