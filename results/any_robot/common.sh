@@ -14,3 +14,16 @@ robot_override() {  # robot_override <default|arm3dof|ur5|panda|...>: the config
     *)       echo "robot=$1" ;;
   esac
 }
+perceive_scheme() {  # perceive_scheme <robot> <tag> <name>:<overrides, comma-separated> [perceive args ...]
+  # a 2 s perceive run (4 arms, seed 0) -> results/any_robot/<robot>/perceive_scheme[_<tag>]_<name>.json
+  # and its per-arm summary ..._belief.json (when the belief first leaves each arm by 0.05 rad)
+  local robot=$1 tag=$2 name=${3%%:*} ov=${3#*:}
+  shift 3
+  local run="s21_${robot}_perceive${tag:+_$tag}_$name" out="results/any_robot/$robot/perceive_scheme${tag:+_$tag}_$name"
+  python train/perceive.py $(robot_override "$robot") "$@" duration=2.0 $(echo "$ov" | tr , ' ') \
+    progress=false figures=false name=$run
+  cp "runs/perceive/$run/metrics.json" "$out.json"
+  python results/any_robot/tools/belief_loss_summary.py "runs/perceive/$run" "${out}_belief.json"
+}
+#: the belief step at speed (session 21), as a perceive_scheme variant
+IMPLICIT=implicit:agent.scheme=implicit,agent.predict_jerk=true

@@ -8,15 +8,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 source results/any_robot/common.sh
-robots=${*:-ur5 default}
-for robot in $robots; do
+for robot in ${*:-ur5 default}; do
   for v in jerk:agent.predict_jerk=true implicit_nojerk:agent.scheme=implicit; do
-    name=${v%%:*}
-    run=s21_${robot}_perceive_$name
-    python train/perceive.py $(robot_override $robot) predictor=analytic duration=2.0 \
-      $(echo "${v#*:}" | tr , ' ') progress=false figures=false name=$run
-    cp runs/perceive/$run/metrics.json results/any_robot/$robot/perceive_scheme_$name.json
-    python results/any_robot/tools/belief_loss_summary.py runs/perceive/$run \
-      results/any_robot/$robot/perceive_scheme_${name}_belief.json
+    perceive_scheme $robot "" $v predictor=analytic
   done
 done

@@ -9,15 +9,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 source results/any_robot/common.sh
-robots=${*:-default arm3dof ur5 panda}
-for robot in $robots; do
-  for v in default: implicit:agent.scheme=implicit,agent.predict_jerk=true; do
-    name=${v%%:*}
-    run=s21_${robot}_perceive_$name
-    python train/perceive.py $(robot_override $robot) predictor=analytic duration=2.0 \
-      $(echo "${v#*:}" | tr , ' ') progress=false figures=false name=$run
-    cp runs/perceive/$run/metrics.json results/any_robot/$robot/perceive_scheme_$name.json
-    python results/any_robot/tools/belief_loss_summary.py runs/perceive/$run \
-      results/any_robot/$robot/perceive_scheme_${name}_belief.json
-  done
+for robot in ${*:-default arm3dof ur5 panda}; do
+  for v in default: $IMPLICIT; do perceive_scheme $robot "" $v predictor=analytic; done
 done

@@ -6,14 +6,7 @@
 # (README table any_robot_perceive_scheme_paper_learners). ~3-8 min per run on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
+source results/any_robot/common.sh
 for kind in ${*:-mlp gp}; do
-  for v in default: implicit:agent.scheme=implicit,agent.predict_jerk=true; do
-    name=${v%%:*}
-    run=s21_default_perceive_${kind}_$name
-    python train/perceive.py predictor=$kind duration=2.0 $(echo "${v#*:}" | tr , ' ') \
-      progress=false figures=false name=$run
-    cp runs/perceive/$run/metrics.json results/any_robot/default/perceive_scheme_${kind}_$name.json
-    python results/any_robot/tools/belief_loss_summary.py runs/perceive/$run \
-      results/any_robot/default/perceive_scheme_${kind}_${name}_belief.json
-  done
+  for v in default: $IMPLICIT; do perceive_scheme default $kind $v predictor=$kind; done
 done
