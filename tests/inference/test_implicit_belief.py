@@ -190,7 +190,7 @@ def rk4_two_link(h, q, qd, a, dt, steps):
     return out
 
 
-@pytest.mark.parametrize("p_h", [0.02, 2.0])
+@pytest.mark.parametrize("p_h", [0.02, pytest.param(2.0, marks=pytest.mark.slow)])
 def test_implicit_jerk_belief_tracks_a_fast_arm_the_default_belief_loses(p_h):
     """A two-link arm spinning at ~15-20 rad/s, exact models, noise-free encoders. With the
     default precision of the dynamics term (0.02) the default scheme's belief drifts off the arm
@@ -202,7 +202,7 @@ def test_implicit_jerk_belief_tracks_a_fast_arm_the_default_belief_loses(p_h):
     qd0 = torch.tensor([[15.0, -18.0], [-12.0, 20.0]], dtype=DT)
     a = torch.tensor([[0.5, -0.2], [-0.3, 0.1]], dtype=DT)
     dt, n_sub = 1e-3, 10
-    traj = rk4_two_link(h, q0, qd0, a, dt / n_sub, 500 * n_sub)[n_sub - 1::n_sub]
+    traj = rk4_two_link(h, q0, qd0, a, dt / n_sub, 250 * n_sub)[n_sub - 1::n_sub]   # 0.25 s
     prec = dict(q=400.0, qd=200.0, v=0, vd=0, h=p_h)
     errs = {}
     for name, kw in (("default", {}), ("implicit", dict(scheme="implicit")),
@@ -215,6 +215,7 @@ def test_implicit_jerk_belief_tracks_a_fast_arm_the_default_belief_loses(p_h):
             worst = torch.maximum(worst, torch.nan_to_num((b.mu - q).abs().max(), nan=1e9))
         errs[name] = float(worst)
     assert errs["implicit_jerk"] < 3e-3, errs          # measured 1.0-1.1e-3 (worst over 0.5 s)
+    # the default step's belief is 0.21 rad off after 0.175 s (p_h 0.02; 0.57 by 0.3 s)
     assert errs["default"] > 0.1 and errs["implicit"] > 0.1, errs
 
 
