@@ -25,6 +25,8 @@ BAD = [
     ("reach", ["agent.p_q=-1.0"], "agent.p_q", ">= 0"),                      # negative precision
     ("reach", ["agent.k2=0"], "agent.k2", "> 0"),                            # zero belief rate
     ("reach", ["agent.goal_form=foo"], "agent.goal_form", "one of"),
+    ("perceive", ["agent.scheme=rk4"], "agent.scheme", "one of"),            # unknown belief step
+    ("perceive", ["agent.scheme=euler", "agent.predict_jerk=true"], "agent.predict_jerk", "euler"),
     ("reach", ["online.lr=0"], "online.lr", "> 0"),                          # online learning rate
     ("reach", ["online.average_tau=-1"], "online.average_tau", ">= 0"),      # served-weight averaging
     ("reach", ["online.qdd_glitch=median"], "online.qdd_glitch", "one of"),   # glitching windows: drop | replace
@@ -93,7 +95,7 @@ BAD = [
 # one or two cases per config section run in the default selection (`-m "not slow"`); the rest
 # (each a hydra compose, ~0.2 s) are marked slow
 FAST_BAD = {"foo=1", "seed=abc", "sim.dt=0", "sim.integrator=euler", "sim=mujoco sim.mujoco.link_radius=0.05", "+h.options.structure=lagrangian",
-            "agent.p_q=-1.0", "h.kind=transformer", "h=transformer", "+h.options.depth=3", "h.options.depth=3",
+            "agent.p_q=-1.0", "agent.scheme=rk4", "agent.scheme=euler agent.predict_jerk=true", "h.kind=transformer", "h=transformer", "+h.options.depth=3", "h.options.depth=3",
             "robot.urdf=/no/such/arm.urdf", "robot.urdf=no_such_robot",
             "robot.camera.xyz=[1,0,1] robot.camera.look_at=[1,0,1]", "robot.camera.mode=fisheye",
             "goal.v=[1,2,3] goal.kind=image", "goal.kind=polar", "pretrained=/no/such/run", "settle=5 duration=2",
