@@ -838,11 +838,37 @@ def block_any_robot_perceive_scheme_learned(res: Results) -> str:
     return _perceive_scheme_table(res, "perceive_scheme_learned", learned_models=True)
 
 
+def block_any_robot_perceive_scheme_noisy(res: Results) -> str:
+    """The same with noisy sensors (``sim=noisy agent=noisy``), analytic models:
+    ``perceive_scheme_noisy_<step>.json`` (``perceive_scheme_noisy_commands.sh``)."""
+    return _perceive_scheme_table(res, "perceive_scheme_noisy")
+
+
 def block_any_robot_perceive_scheme_paper_learners(res: Results) -> str:
     """The same on the default arm with the paper's learners learned in the run:
     ``perceive_scheme_<mlp|gp>_<step>.json`` (``perceive_scheme_paper_learners_commands.sh``)."""
     return _perceive_scheme_table(res, "", learned_models=True,
                                   learners=(("perceive_scheme_mlp", "mlp"), ("perceive_scheme_gp", "gp")))
+
+
+def block_any_robot_reach_scheme(res: Results) -> str:
+    """Joint goals (analytic models, home + 20, 5 s) with the default belief step
+    (``results/any_robot/<robot>/reach_joint_analytic.json``, ``train/robots.py``) and with the
+    belief step at speed (``reach_joint_analytic_implicit.json``,
+    ``bash results/any_robot/reach_scheme_commands.sh``)."""
+    rows = []
+    for rel in res.glob("any_robot/*/reach_joint_analytic_implicit.json"):
+        robot = rel.split("/")[1]
+        for label, f in (("default", f"any_robot/{robot}/reach_joint_analytic.json"),
+                         ("`implicit` + `predict_jerk`", rel)):
+            m = res.json(f)
+            rows.append([ROBOT_LABELS.get(robot, robot), label, goals(m, "rad"),
+                         f"{m['time_to_reach_mean_s']:.2f} s", str(m.get("hit_joint_limit") or 0),
+                         f"{m['wall_time_s']:.0f} s"])
+    if not rows:
+        raise MissingResult("missing results file: results/any_robot/<robot>/reach_joint_analytic_implicit.json")
+    return markdown(["robot", "belief step", "joint goals within 0.01 rad after 5 s (home + 20)",
+                     "mean time to reach", "arms that touched a joint limit", "wall time"], rows)
 
 
 def block_any_robot_limits(res: Results) -> str:
@@ -1066,6 +1092,8 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_perceive_scheme": block_any_robot_perceive_scheme,
     "any_robot_perceive_scheme_learned": block_any_robot_perceive_scheme_learned,
     "any_robot_perceive_scheme_paper_learners": block_any_robot_perceive_scheme_paper_learners,
+    "any_robot_reach_scheme": block_any_robot_reach_scheme,
+    "any_robot_perceive_scheme_noisy": block_any_robot_perceive_scheme_noisy,
     "noisy_online": block_noisy_online,
     "noisy_online_lr": block_noisy_online_lr,
     "noisy_online_g_v": block_noisy_online_g_v,
