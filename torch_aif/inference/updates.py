@@ -163,9 +163,13 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
     rate of change (measured on the default arm: RMSE ``mu - q`` ~3e-3 rad, ``mu1 - qd`` ~1.5e-2
     rad/s); predicting first removes that lag. Both are consistent discretizations of Eq. 16.
 
-    ``scheme="implicit"``: the prediction of ``predict_correct``, then the descent taken linearly
-    implicit, ``(I + dt' K H) delta = -dt' K dF/dmu~`` with ``H`` the Gauss-Newton curvature of
-    ``F`` at the predicted belief (:func:`belief_curvature`, :func:`implicit_descent`). The
+    ``scheme="implicit"``: the belief is first predicted to the sample's time in one move, to its
+    own order (``mu += dt mu1 + dt^2/2 mu2``, ``mu1 += dt mu2``), not sub-step by sub-step: the
+    sample is at the end of the interval, and comparing it with beliefs of earlier sub-steps is
+    a lag of up to ``dt (n_iter - 1) / n_iter`` times the speed. Then ``n_iter`` descents of
+    ``dt'`` each, taken linearly implicit,
+    ``(I + dt' K H) delta = -dt' K dF/dmu~`` with ``H`` the Gauss-Newton curvature of
+    ``F`` at the current belief (:func:`belief_curvature`, :func:`implicit_descent`). The
     explicit descent is stable only while ``dt' k lambda_max(H) < 2``, and the curvature of the
     ``h`` and ``vd`` terms in ``mu`` grows with the joint speeds (Coriolis terms, the image
     Jacobian's derivative): sized at rest, the rate is unstable at speed (the UR5 exploring at
@@ -183,8 +187,8 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
     Gauss-Newton step made ``h`` agree with ``mu2``). Without it the prediction holds
     ``mu2``, so after every sub-step ``e_h`` carries the arm's jerk times ``dt'``, and where
     ``dh/dmu`` is large (at speed) the cheapest way for the descent to remove it is to move
-    ``mu`` away from the encoders (see ``results/any_robot/ur5/``). Two more evaluations of ``h``
-    per sub-step.
+    ``mu`` away from the encoders (README, "the belief step at speed"). Two more evaluations of
+    ``h`` per prediction (per sub-step with ``predict_correct``, once per step with ``implicit``).
 
     ``action`` is the torque applied over this interval (efference copy, fed to ``h``).
     All sub-steps see the same sensor sample. ``shift=False`` drops the ``D mu~`` term (pure
