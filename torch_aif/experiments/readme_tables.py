@@ -809,7 +809,7 @@ def _perceive_scheme_table(res: Results, stem: str, learned_models: bool = False
                 continue
             m = res.json(f)
             b = res.json(f.replace(".json", "_belief.json"))
-            lost = sum(x is not None for x in b["first_lost_s"])
+            lost = sum(t is None or x is not None for t, x in zip(b["first_tracked_s"], b["first_lost_s"]))
             learned = [f"{sig(m['learn_nmse_g_v'])} / {sig(m['learn_nmse_h'])}"] if learned_models else []
             rows.append([ROBOT_LABELS.get(robot, robot) + tag, label, *learned, sig(m["rmse_q"]),
                          ", ".join(sig(x) for x in b["rmse_q_per_arm"]), sig(m["rmse_qd"]),
@@ -821,7 +821,7 @@ def _perceive_scheme_table(res: Results, stem: str, learned_models: bool = False
                      *(["held-out nMSE `g_v` / `h` (learned in the run)"] if learned_models else []),
                      "RMSE `mu - q` after 1 s (target < 0.01 rad)",
                      "per arm", "RMSE `mu1 - qd` [rad/s]", "RMSE `mu2 - qdd` / spread of `qdd`",
-                     "arms ever 0.05 rad off after tracking", "wall time"], rows)
+                     "arms lost (never within 0.01 rad, or 0.05 rad off after it)", "wall time"], rows)
 
 
 def block_any_robot_perceive_scheme(res: Results) -> str:
