@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The perceive stage with noisy sensors (sim=noisy agent=noisy: the noise and precisions scaled by
-# the body rule, Huber sensory energies), analytic models, 2 s x 4 arms, seed 0, default belief
+# The perceive stage with noisy sensors (sim=noisy agent=noisy: 0.01 rad, 0.05 rad/s, 1 px; the
+# noisy preset's precisions, Huber sensory energies), analytic models, 2 s x 4 arms, seed 0, default belief
 # step against agent.scheme=implicit agent.predict_jerk=true, at af456aa (session 21). Writes
 # results/any_robot/<robot>/perceive_scheme_noisy_{default,implicit}.json and _belief.json
 # (README table any_robot_perceive_scheme_noisy). ~3-8 min per run on 2 cores.
