@@ -58,7 +58,8 @@ def fd_hessian(belief, a, obs, g_v, h, prec, goals=(), eps=1e-6):
     return torch.stack(cols, -1)
 
 
-def test_half_squared_residuals_are_the_energies(batch_shape):
+@pytest.mark.parametrize("vd_window", [0.0, 0.01])
+def test_half_squared_residuals_are_the_energies(batch_shape, vd_window):
     belief, a, obs, g_v, h = problem(batch_shape)
     goals = (JointGoal(torch.tensor([0.1, -0.2], dtype=DT), precision=0.7, name="joint"),
              ImageGoal(torch.tensor([330.0, 250.0], dtype=DT), precision=0.3, name="image",
@@ -67,8 +68,8 @@ def test_half_squared_residuals_are_the_energies(batch_shape):
                                   ).reshape(batch_shape) % 2 == 0     # some frames masked out
     prec = dict(PREC, q=torch.tensor([300.0, 120.0], dtype=DT))       # per-joint precision
     sample, pv = sample_and_prec(obs, belief.mu, prec)
-    _, terms = free_energy(belief, a, obs, g_v, h, prec, goals)
-    z = free_energy_residuals(belief, a, sample, g_v, h, pv, goals)
+    _, terms = free_energy(belief, a, obs, g_v, h, prec, goals, vd_window=vd_window)
+    z = free_energy_residuals(belief, a, sample, g_v, h, pv, goals, vd_window=vd_window)
     assert list(z) == list(terms)
     for name, e in terms.items():
         torch.testing.assert_close(0.5 * (z[name] ** 2).sum(-1), e, rtol=1e-12, atol=1e-12,
