@@ -566,11 +566,16 @@ def test_public_fallback_when_inductor_internals_differ(monkeypatch):
 def test_implicit_scheme_traces_and_matches_eager():
     # the Gauss-Newton curvature (a vmap over the VJP of every standardised error), the 6 x 6
     # Cholesky solve and the model's jerk in the prediction, traced; tolerance: the solve's
-    # matrix has entries up to dt' k2 |H| (k2 = 2e4), and the action multiplies by dt gn_gain
+    # matrix has entries up to dt' k2 |H| (k2 = 2e4), and the action multiplies by dt gn_gain.
+    # Scalar loops (SCALAR_LOOP_OPTIONS): in one clean-clone CI run the default options' build of
+    # this graph failed ("'at::vec' has not been declared" in its first, vectorised kernel,
+    # compiled against Inductor's precompiled header); it compiled alone and in this file with
+    # a cold cache. The Python wrapper (cpp_wrapper off) fails on this graph with "mm(): functions
+    # with out=... arguments don't support automatic differentiation"
     g_v, h = _models(torch.float64)
     cfg = AgentConfig(torque_limit=[2.0, 2.0], scheme="implicit", predict_jerk=True, n_iter=2)
     eager = ActiveInferenceAgent(g_v=g_v, h=h, config=cfg)
-    fast = FastAgent(g_v=g_v, h=h, config=cfg)
+    fast = FastAgent(g_v=g_v, h=h, config=cfg, options=SCALAR_LOOP_OPTIONS)
     for ag in (eager, fast):
         ag.reset(torch.full((2, 2), 0.2, dtype=torch.float64))
         ag.set_goal(v_star=torch.tensor([310.0, 250.0], dtype=torch.float64))
