@@ -269,6 +269,17 @@ def model_jvp(fn: Callable[[Tensor], Tensor], x: Tensor, v: Tensor, mode: str = 
     raise ValueError(f"jvp mode must be 'forward' or 'reverse', got {mode!r}")
 
 
+def vjp_rows(vjp_fn, y: Tensor) -> Tensor:
+    """The Jacobian ``(..., m, k)`` of a row-wise function from its VJP ``vjp_fn`` at the output
+    ``y (..., m)`` (``torch.func.vjp``; one input ``(..., k)``): the ``m`` basis cotangents,
+    broadcast over the batch, pulled back together by :func:`torch.func.vmap`."""
+    m = y.shape[-1]
+    eye = torch.eye(m, dtype=y.dtype, device=y.device)
+    cot = eye.reshape(m, *([1] * (y.dim() - 1)), m).expand(m, *y.shape)   # (m, ..., m)
+    rows = torch.func.vmap(vjp_fn)(cot)[0]                                # (m, ..., k)
+    return torch.movedim(rows, 0, -2)
+
+
 def model_jacobian(fn: Callable[[Tensor], Tensor], x: Tensor, mode: str = "reverse"):
     """``(fn(x) (..., m), J (..., m, k))`` with ``J = d fn / d x`` of a row-wise model, ``x (..., k)``.
 
@@ -281,11 +292,7 @@ def model_jacobian(fn: Callable[[Tensor], Tensor], x: Tensor, mode: str = "rever
     """
     if mode == "reverse":
         y, vjp_fn = torch.func.vjp(fn, x)
-        m = y.shape[-1]
-        eye = torch.eye(m, dtype=y.dtype, device=y.device)
-        cot = eye.reshape(m, *([1] * (y.dim() - 1)), m).expand(m, *y.shape)   # (m, ..., m)
-        rows = torch.func.vmap(vjp_fn)(cot)[0]                                # (m, ..., k)
-        return y, torch.movedim(rows, 0, -2)
+        return y, vjp_rows(vjp_fn, y)
     if mode != "forward":
         raise ValueError(f"jvp mode must be 'forward' or 'reverse', got {mode!r}")
     k = x.shape[-1]
@@ -436,19 +443,9 @@ def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v,
     """
     mu, mu1, mu2 = belief
     terms = {}
-    if prec.get("q") is not None and sample.q is not None:
-        terms["q"] = joint_position_term(mu, sample.q, prec["q"], sample.m_q, huber)
-    if prec.get("qd") is not None and sample.qd is not None:
-        terms["qd"] = joint_velocity_term(mu1, sample.qd, prec["qd"], sample.m_qd, huber)
-    use_v = prec.get("v") is not None and sample.v is not None
-    use_vd = prec.get("vd") is not None and sample.vd is not None
-    if use_vd:
-        v_pred, vd_pred = visual_prediction(g_v, mu, mu1, mu2, jvp_mode, vd_window)
-        terms["vd"] = visual_velocity_term(vd_pred, sample.vd, prec["vd"], sample.m_vd, huber)
-    elif use_v:
-        v_pred = g_v(mu)
-    if use_v:
-        terms["v"] = visual_position_term(v_pred, sample.v, prec["v"], sample.m_v, huber)
+    for key, pred in sensory_predictions(belief, sample, g_v, prec, jvp_mode, vd_window):
+        terms[key] = _SENSORY_TERMS[key](pred, getattr(sample, key), prec[key],
+                                         getattr(sample, "m_" + key), huber)
     if prec.get("h") is not None:
         if h_pred is None:
             h_pred = h(h_input(action, mu, mu1))
@@ -456,6 +453,36 @@ def free_energy_terms(belief: Belief, action: Tensor, sample: SensorSample, g_v,
     for goal in goals:
         terms[goal.name] = goal.energy(belief, g_v, jvp_mode)
     return terms
+
+
+#: the energy function of each sensory term, ``fn(prediction, observation, P, mask, huber)``
+_SENSORY_TERMS = {"q": joint_position_term, "qd": joint_velocity_term,
+                  "vd": visual_velocity_term, "v": visual_position_term}
+
+
+def sensory_predictions(belief: Belief, sample: SensorSample, g_v, prec: dict,
+                        jvp_mode: str = "reverse", vd_window: float = 0.0):
+    """The predictions of the sensory terms that are on, yielded as ``(name, (..., k))`` in the
+    order ``q, qd, vd, v``: ``mu``, ``mu1``, the camera's ``vd`` and ``v``
+    (:func:`visual_prediction`, one evaluation of ``g_v`` serving both). A term is on when its
+    precision is not ``None`` and its modality is in the sample. Shared by
+    :func:`free_energy_terms` and :func:`free_energy_residuals`, so both always see the same
+    terms. A generator, so that a caller's work on one term runs before the next prediction
+    (the order of operations, hence the rounding of the gradients, is that of the terms)."""
+    mu, mu1, mu2 = belief
+    if prec.get("q") is not None and sample.q is not None:
+        yield "q", mu
+    if prec.get("qd") is not None and sample.qd is not None:
+        yield "qd", mu1
+    use_v = prec.get("v") is not None and sample.v is not None
+    use_vd = prec.get("vd") is not None and sample.vd is not None
+    if use_vd:
+        v_pred, vd_pred = visual_prediction(g_v, mu, mu1, mu2, jvp_mode, vd_window)
+        yield "vd", vd_pred
+    elif use_v:
+        v_pred = g_v(mu)
+    if use_v:
+        yield "v", v_pred
 
 
 def free_energy_residuals(belief: Belief, action: Tensor, sample: SensorSample, g_v, h,
@@ -471,26 +498,11 @@ def free_energy_residuals(belief: Belief, action: Tensor, sample: SensorSample, 
     (:func:`~torch_aif.inference.updates.belief_curvature`). Pure tensor function.
     """
     mu, mu1, mu2 = belief
-
-    def z(key, pred):
+    out = {}
+    for key, pred in sensory_predictions(belief, sample, g_v, prec, jvp_mode, vd_window):
         e = prec[key].sqrt() * (getattr(sample, key) - pred)
         m = getattr(sample, "m_" + key)
-        return e if m is None else torch.where(m.unsqueeze(-1), e, torch.zeros_like(e))
-
-    out = {}
-    if prec.get("q") is not None and sample.q is not None:
-        out["q"] = z("q", mu)
-    if prec.get("qd") is not None and sample.qd is not None:
-        out["qd"] = z("qd", mu1)
-    use_v = prec.get("v") is not None and sample.v is not None
-    use_vd = prec.get("vd") is not None and sample.vd is not None
-    if use_vd:
-        v_pred, vd_pred = visual_prediction(g_v, mu, mu1, mu2, jvp_mode, vd_window)
-        out["vd"] = z("vd", vd_pred)
-    elif use_v:
-        v_pred = g_v(mu)
-    if use_v:
-        out["v"] = z("v", v_pred)
+        out[key] = e if m is None else torch.where(m.unsqueeze(-1), e, torch.zeros_like(e))
     if prec.get("h") is not None:
         out["h"] = prec["h"].sqrt() * (mu2 - h(h_input(action, mu, mu1)))
     for goal in goals:

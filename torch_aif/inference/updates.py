@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 import torch
 
 from .free_energy import (Belief, SensorSample, free_energy_residuals, free_energy_terms,
-                          h_and_action_jacobian, h_input, visual_prediction)
+                          h_and_action_jacobian, h_input, visual_prediction, vjp_rows)
 from .linalg import spd_solve
 
 Tensor = torch.Tensor
@@ -109,10 +109,7 @@ def belief_curvature(belief: Belief, action: Tensor, sample: SensorSample, g_v, 
         return torch.cat(list(zs.values()), -1), zs
 
     z, vjp_fn, zs = torch.func.vjp(residuals, x, has_aux=True)
-    m = z.shape[-1]
-    eye = torch.eye(m, dtype=z.dtype, device=z.device)
-    cot = eye.reshape(m, *([1] * (z.dim() - 1)), m).expand(m, *z.shape)   # (m, ..., m)
-    J = torch.movedim(torch.func.vmap(vjp_fn)(cot)[0], 0, -2)              # (..., m, 3n)
+    J = vjp_rows(vjp_fn, z)                                                 # (..., m, 3n)
     if huber > 0.0:
         w = [torch.clamp(huber / zk.abs().clamp_min(1e-30), max=1.0) if key in _SENSORY
              else torch.ones_like(zk) for key, zk in zs.items()]
@@ -207,22 +204,25 @@ def belief_update(belief: Belief, action: Tensor, sample: SensorSample, g_v, h, 
     dts = dt / n_iter
     F, terms = None, None
     a_prev = action if previous_action is None else previous_action
+
+    def predict(b: Belief, step: float, second_order: bool, a_base: Tensor) -> Belief:
+        """``b`` moved along its own motion over ``step`` (``dt^2/2 mu2`` in ``mu`` too with
+        ``second_order``), and ``mu2`` by the model's jerk from ``h(a_base, mu, mu1)``."""
+        mu, mu1, mu2 = b
+        mu_p = mu + step * mu1
+        if second_order:
+            mu_p = mu_p + (0.5 * step * step) * mu2
+        mu1_p = mu1 + step * mu2
+        if jerk:
+            mu2 = mu2 + (h(h_input(action, mu_p, mu1_p)) - h(h_input(a_base, mu, mu1)))
+        return Belief(mu_p, mu1_p, mu2)
+
     for i in range(n_iter):
-        mu, mu1, mu2 = belief
         if shift and scheme == "predict_correct":
-            mu_p, mu1_p = mu + dts * mu1, mu1 + dts * mu2
-            if jerk:
-                mu2 = mu2 + (h(h_input(action, mu_p, mu1_p))
-                             - h(h_input(a_prev if i == 0 else action, mu, mu1)))
-            belief = Belief(mu_p, mu1_p, mu2)
-            mu, mu1, mu2 = belief
+            belief = predict(belief, dts, False, a_prev if i == 0 else action)
         elif shift and scheme == "implicit" and i == 0:
-            # to the sample's time in one move, to the belief's own order
-            mu_p, mu1_p = mu + dt * mu1 + (0.5 * dt * dt) * mu2, mu1 + dt * mu2
-            if jerk:
-                mu2 = mu2 + (h(h_input(action, mu_p, mu1_p)) - h(h_input(a_prev, mu, mu1)))
-            belief = Belief(mu_p, mu1_p, mu2)
-            mu, mu1, mu2 = belief
+            belief = predict(belief, dt, True, a_prev)      # to the sample's time in one move
+        mu, mu1, mu2 = belief
         g, F, terms = belief_gradient(belief, action, sample, g_v, h, prec, goals, jvp_mode, huber,
                                       vd_window)
         if scheme == "implicit":
