@@ -794,14 +794,12 @@ PERCEIVE_SCHEMES = (("default", "default"), ("jerk", "`predict_jerk` alone"),
                     ("implicit_nojerk", "`implicit` alone"), ("implicit", "`implicit` + `predict_jerk`"))
 
 
-def _perceive_scheme_table(res: Results, stem: str, learned_models: bool = False,
-                           learners: tuple = ()) -> str:
-    """A row per robot and belief step of ``any_robot/<robot>/<stem>_<step>.json``; with
-    ``learners`` (``(stem, label), ...``) a row per robot, learner and step instead."""
-    rows, want = [], stem or learners[0][0]
-    cases = [(rel, stem, "") for rel in res.glob(f"any_robot/*/{stem}_default.json")] if not learners else [
-        (rel, st, f", {lab}") for st, lab in learners for rel in res.glob(f"any_robot/*/{st}_default.json")]
-    for rel, st, tag in cases:
+def _perceive_scheme_table(res: Results, stems: tuple, learned_models: bool = False) -> str:
+    """A row per robot, stem and belief step of ``any_robot/<robot>/<stem>_<step>.json``;
+    ``stems``: ``(stem, suffix of the robot's label), ...``."""
+    rows = []
+    runs = [(st, tag, rel) for st, tag in stems for rel in res.glob(f"any_robot/*/{st}_default.json")]
+    for st, tag, rel in runs:
         robot = rel.split("/")[1]
         for name, label in PERCEIVE_SCHEMES:
             f = f"any_robot/{robot}/{st}_{name}.json"
@@ -816,7 +814,7 @@ def _perceive_scheme_table(res: Results, stem: str, learned_models: bool = False
                          pct(m["nrmse_qdd"]), f"{lost}/{len(b['first_lost_s'])}",
                          f"{m['wall_time_s']:.0f} s"])
     if not rows:
-        raise MissingResult(f"missing results file: results/any_robot/<robot>/{want}_default.json")
+        raise MissingResult(f"missing results file: results/any_robot/<robot>/{stems[0][0]}_default.json")
     return markdown(["robot", "belief step",
                      *(["held-out nMSE `g_v` / `h` (learned in the run)"] if learned_models else []),
                      "RMSE `mu - q` after 1 s (target < 0.01 rad)",
@@ -829,26 +827,39 @@ def block_any_robot_perceive_scheme(res: Results) -> str:
     ``results/any_robot/<robot>/perceive_scheme_<step>.json`` and their ``_belief.json`` per-arm
     summaries (``bash results/any_robot/perceive_scheme_commands.sh``, the ablation rows
     ``perceive_scheme_ablation_commands.sh``)."""
-    return _perceive_scheme_table(res, "perceive_scheme")
+    return _perceive_scheme_table(res, (("perceive_scheme", ""),))
 
 
 def block_any_robot_perceive_scheme_learned(res: Results) -> str:
     """The same with ``g_v=projective h=inertial`` learned in the run:
     ``perceive_scheme_learned_<step>.json`` (``perceive_scheme_learned_commands.sh``)."""
-    return _perceive_scheme_table(res, "perceive_scheme_learned", learned_models=True)
+    return _perceive_scheme_table(res, (("perceive_scheme_learned", ""),), learned_models=True)
 
 
 def block_any_robot_perceive_scheme_noisy(res: Results) -> str:
     """The same with noisy sensors (``sim=noisy agent=noisy``), analytic models:
     ``perceive_scheme_noisy_<step>.json`` (``perceive_scheme_noisy_commands.sh``)."""
-    return _perceive_scheme_table(res, "perceive_scheme_noisy")
+    return _perceive_scheme_table(res, (("perceive_scheme_noisy", ""),))
 
 
 def block_any_robot_perceive_scheme_paper_learners(res: Results) -> str:
     """The same on the default arm with the paper's learners learned in the run:
     ``perceive_scheme_<mlp|gp>_<step>.json`` (``perceive_scheme_paper_learners_commands.sh``)."""
-    return _perceive_scheme_table(res, "", learned_models=True,
-                                  learners=(("perceive_scheme_mlp", "mlp"), ("perceive_scheme_gp", "gp")))
+    return _perceive_scheme_table(res, (("perceive_scheme_mlp", ", mlp"), ("perceive_scheme_gp", ", gp")),
+                                  learned_models=True)
+
+
+def _off_on_reach_rows(res: Results, on_file: str, off_file: str, labels: tuple, cells) -> list:
+    """Two rows per robot that has ``any_robot/<robot>/<on_file>``: its ``off_file`` run, then
+    the ``on_file`` one, ``[robot, label, *cells(metrics)]``."""
+    rows = []
+    for rel in res.glob(f"any_robot/*/{on_file}"):
+        robot = rel.split("/")[1]
+        for label, f in zip(labels, (f"any_robot/{robot}/{off_file}", rel)):
+            rows.append([ROBOT_LABELS.get(robot, robot), label, *cells(res.json(f))])
+    if not rows:
+        raise MissingResult(f"missing results file: results/any_robot/<robot>/{on_file}")
+    return rows
 
 
 def block_any_robot_reach_scheme(res: Results) -> str:
@@ -856,17 +867,10 @@ def block_any_robot_reach_scheme(res: Results) -> str:
     (``results/any_robot/<robot>/reach_joint_analytic.json``, ``train/robots.py``) and with the
     belief step at speed (``reach_joint_analytic_implicit.json``,
     ``bash results/any_robot/reach_scheme_commands.sh``)."""
-    rows = []
-    for rel in res.glob("any_robot/*/reach_joint_analytic_implicit.json"):
-        robot = rel.split("/")[1]
-        for label, f in (("default", f"any_robot/{robot}/reach_joint_analytic.json"),
-                         ("`implicit` + `predict_jerk`", rel)):
-            m = res.json(f)
-            rows.append([ROBOT_LABELS.get(robot, robot), label, goals(m, "rad"),
-                         f"{m['time_to_reach_mean_s']:.2f} s", str(m.get("hit_joint_limit") or 0),
-                         f"{m['wall_time_s']:.0f} s"])
-    if not rows:
-        raise MissingResult("missing results file: results/any_robot/<robot>/reach_joint_analytic_implicit.json")
+    rows = _off_on_reach_rows(res, "reach_joint_analytic_implicit.json", "reach_joint_analytic.json",
+                              ("default", "`implicit` + `predict_jerk`"),
+                              lambda m: [goals(m, "rad"), f"{m['time_to_reach_mean_s']:.2f} s",
+                                         str(m.get("hit_joint_limit") or 0), f"{m['wall_time_s']:.0f} s"])
     return markdown(["robot", "belief step", "joint goals within 0.01 rad after 5 s (home + 20)",
                      "mean time to reach", "arms that touched a joint limit", "wall time"], rows)
 
@@ -875,16 +879,10 @@ def block_any_robot_limits(res: Results) -> str:
     """Image goals with the analytic models, the image goal's joint-limit weighting off
     (``reach_image_analytic.json``, ``train/robots.py``) and on
     (``reach_image_analytic_limits.json``, ``bash results/any_robot/limits_commands.sh``)."""
-    rows = []
-    for rel in res.glob("any_robot/*/reach_image_analytic_limits.json"):
-        robot = rel.split("/")[1]
-        for label, f in (("off (default)", f"any_robot/{robot}/reach_image_analytic.json"),
-                         ("on, `agent.image_limit_margin=0.2`", rel)):
-            r = res.json(f)
-            rows.append([ROBOT_LABELS.get(robot, robot), label, f"{r['n_success']}/{r['n_goals']}",
-                         sig(r["final_error_max"], 3) + at_stop(r)])
-    if not rows:
-        raise MissingResult("missing results file: results/any_robot/<robot>/reach_image_analytic_limits.json")
+    rows = _off_on_reach_rows(res, "reach_image_analytic_limits.json", "reach_image_analytic.json",
+                              ("off (default)", "on, `agent.image_limit_margin=0.2`"),
+                              lambda r: [f"{r['n_success']}/{r['n_goals']}",
+                                         sig(r["final_error_max"], 3) + at_stop(r)])
     return markdown(["robot", "joint-limit weighting", "image goals within 2 px", "max final error (px)"], rows)
 
 
