@@ -4,6 +4,8 @@
 # the direct action path, which reads the same mu2, still reach? Beside the default step's
 # results/any_robot/<robot>/reach_joint_analytic.json (train/robots.py, an earlier commit).
 # Writes results/any_robot/<robot>/reach_joint_analytic_implicit.json. ~15-35 min per run on 2 cores.
+# The Panda's and the 3-DOF arm's files are from the same command at 8586433 (session 22,
+# candidate_commands.sh, run names s22_*).
 # usage: bash results/any_robot/reach_scheme_commands.sh [robot ...]   (default: ur5 default)
 set -euo pipefail
 cd "$(dirname "$0")/../.."

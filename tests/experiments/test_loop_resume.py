@@ -37,9 +37,15 @@ CASES = {
     "adapt_online": ["predictor=mlp", *MLP, "duration=0.05", "attach_at=0.02", "goal_period=0.02",
                      "online.sample_period=0.004", "online.update_period=0.01", "online.recent_window=0.008",
                      "online.learn_g_v=true"],
+    # the belief step at speed: predict_jerk reads the previous step's action (the state's a)
+    "reach_implicit": ["duration=0.05", "goal.q=[0.1,-0.1]", "goal.n_random=1", "agent.scheme=implicit",
+                       "agent.predict_jerk=true"],
+    "perceive_implicit": ["duration=0.052", "settle=0.02", "batch=2", "agent.scheme=implicit",
+                          "agent.predict_jerk=true"],
 }
 #: the step of the last ``time/step_ms`` point
-LAST_LOG = {"reach": 25, "perceive": 25, "adapt": 25, "learn": 24, "reach_online": 25, "adapt_online": 25}
+LAST_LOG = {"reach": 25, "perceive": 25, "adapt": 25, "learn": 24, "reach_online": 25, "adapt_online": 25,
+            "reach_implicit": 25, "perceive_implicit": 25}
 
 
 def _run(case, out, name, args):

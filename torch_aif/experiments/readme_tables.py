@@ -184,9 +184,12 @@ def error_range(reach: dict) -> str:
 ROBOT_LABELS = {"default": "default arm", "arm3dof": "3-DOF skew arm", "ur5": "UR5", "panda": "Panda, fingers locked"}
 
 
-def _paper_columns(res: Results, stems: list[tuple[str, str]]) -> str:
+def _paper_columns(res: Results, stems: list[tuple[str, str]], transpose: bool = False,
+                   head: str = "robot") -> str:
     """The paper protocol's table, one column per ``(label, stem)``: ``stem.json`` (the paper's
-    metrics) with ``stem_reach_joint.json`` and ``stem_reach_image.json``."""
+    metrics) with ``stem_reach_joint.json`` and ``stem_reach_image.json``; ``transpose``: one row
+    per stem instead, ``label`` a tuple of the row's first cells (``(robot, config)``; ``head``:
+    the first one's header)."""
     cols = [(label, res.json(f"{s}.json"), res.json(f"{s}_reach_joint.json"),
              res.json(f"{s}_reach_image.json")) for label, s in stems]
     rows = [
@@ -200,6 +203,9 @@ def _paper_columns(res: Results, stems: list[tuple[str, str]]) -> str:
         ("image goals within 2 px (10)", lambda p, j, i: goals(i, "px", digits=3)),
         ("wall time of the whole command", lambda p, j, i: f"{p['wall_time_s']:.0f} s"),
     ]
+    if transpose:
+        first = [head, "config"][:len(cols[0][0])] if cols else []
+        return markdown(first + [name for name, _ in rows], [[*c[0]] + [f(*c[1:]) for _, f in rows] for c in cols])
     return markdown([""] + [c[0] for c in cols], [[name] + [f(*c[1:]) for c in cols] for name, f in rows])
 
 
@@ -504,21 +510,50 @@ def block_any_robot_limits_learned(res: Results) -> str:
     return _off_on_columns(res, "lim", "joint-limit weighting", off_suffix="limoff")
 
 
-def _off_on_columns(res: Results, suffix: str, what: str, off_suffix: str = "") -> str:
+def block_any_robot_candidate(res: Results) -> str:
+    """The opt-in options that fix issue 10's open items, on together (the belief step at speed,
+    ``agent.scheme=implicit agent.predict_jerk=true``, and the image goal's joint-limit weighting,
+    ``agent.image_limit_margin=0.2``), with the learners that know the kinematics, per robot:
+    ``results/any_robot/<robot>/paper_<kind>_candidate.json`` beside ``paper_<kind>_limoff.json``,
+    the default config (``bash results/any_robot/candidate_commands.sh``)."""
+    return _off_on_columns(res, "candidate", "candidate options", off_suffix="limoff",
+                           labels=("default config", "candidate options"), kinds=set(STRUCTURED_KINDS),
+                           transpose=True)
+
+
+def block_any_robot_candidate_paper(res: Results) -> str:
+    """The same for the paper's learners (``paper_gp_candidate.json``, ``paper_mlp_candidate.json``
+    beside ``paper_<kind>_limoff.json``, the default arm)."""
+    return _off_on_columns(res, "candidate", "candidate options", off_suffix="limoff",
+                           labels=("default config", "candidate options"), kinds={"gp", "mlp", "lwpr"},
+                           transpose=True)
+
+
+def _off_on_columns(res: Results, suffix: str, what: str, off_suffix: str = "",
+                    labels: tuple[str, str] | None = None, kinds: set | None = None,
+                    transpose: bool = False) -> str:
     """Paper-run columns in pairs, ``<what> off`` / ``on``: each
     ``any_robot/<robot>/paper_<kind>_<suffix>.json`` after the same protocol without the option,
-    ``paper_<kind>.json`` (or ``paper_<kind>_<off_suffix>.json``)."""
+    ``paper_<kind>.json`` (or ``paper_<kind>_<off_suffix>.json``); ``labels``: the two columns'
+    names (default ``<what> off`` / ``on``); ``kinds``: only these learner kinds; ``transpose``:
+    a row per run, ``(robot and learner, label)`` its first two cells."""
     cols = []
     for rel in res.glob(f"any_robot/*/paper_*_{suffix}.json"):
         robot, kind = rel.split("/")[1], rel.split("/")[-1][len("paper_"):-len(f"_{suffix}.json")]
+        if kinds is not None and kind not in kinds:
+            continue
         base = f"any_robot/{robot}/paper_{kind}" + (f"_{off_suffix}" if off_suffix else "")
         if robot == "default" and kind in ("gp", "mlp") and not off_suffix:
             base = f"paper_head/paper_{kind}"
         label = f"{ROBOT_LABELS.get(robot, robot)}, {STRUCTURED_KINDS.get(kind, kind)}"
-        cols += [(f"{label}, {what} off", base), (f"{label}, {what} on", rel[:-len(".json")])]
+        off, on = labels or (f"{what} off", f"{what} on")
+        if transpose:
+            cols += [((label, off), base), ((label, on), rel[:-len(".json")])]
+        else:
+            cols += [(f"{label}, {off}", base), (f"{label}, {on}", rel[:-len(".json")])]
     if not cols:
         raise MissingResult(f"missing results file: results/any_robot/<robot>/paper_<kind>_{suffix}.json")
-    return _paper_columns(res, cols)
+    return _paper_columns(res, cols, transpose=transpose)
 
 
 #: columns of the any-robot tables (``train/robots.py``'s rows): header and formatter
@@ -791,7 +826,8 @@ def block_any_robot_explore_seeds(res: Results) -> str:
 #: the belief steps of the perceive_scheme tables: (file name, label), in row order; rows whose
 #: files do not exist are left out (the ablation ran on two robots only)
 PERCEIVE_SCHEMES = (("default", "default"), ("jerk", "`predict_jerk` alone"),
-                    ("implicit_nojerk", "`implicit` alone"), ("implicit", "`implicit` + `predict_jerk`"))
+                    ("implicit_nojerk", "`implicit` alone"), ("implicit", "`implicit` + `predict_jerk`"),
+                    ("implicit_nohuber", "`implicit` + `predict_jerk`, Huber energies off (`agent.sensor_huber=0`)"))
 
 
 def _perceive_scheme_table(res: Results, stems: tuple, learned_models: bool = False) -> str:
@@ -873,6 +909,28 @@ def block_any_robot_reach_scheme(res: Results) -> str:
                                          str(m.get("hit_joint_limit") or 0), f"{m['wall_time_s']:.0f} s"])
     return markdown(["robot", "belief step", "joint goals within 0.01 rad after 5 s (home + 20)",
                      "mean time to reach", "arms that touched a joint limit", "wall time"], rows)
+
+
+def block_any_robot_candidate_analytic(res: Results) -> str:
+    """The analytic models' goals with the default config (``reach_joint_analytic.json``,
+    ``reach_image_analytic.json``: ``train/robots.py``) and with the candidate options
+    (``reach_joint_analytic_implicit.json``: the belief step at speed, the joint goal has no use
+    for the image goal's limit weighting; ``reach_image_analytic_candidate.json``: both), per robot
+    that has the latter (``bash results/any_robot/candidate_commands.sh``)."""
+    def cells(files):
+        j, i = (res.json(f) for f in files)
+        return [goals(j, "rad"), str(j.get("hit_joint_limit") or 0), goals(i, "px", digits=3) + at_stop(i)]
+    rows = []
+    for rel in res.glob("any_robot/*/reach_image_analytic_candidate.json"):
+        robot = rel.split("/")[1]
+        d = f"any_robot/{robot}/"
+        for label, files in (("default config", (d + "reach_joint_analytic.json", d + "reach_image_analytic.json")),
+                             ("candidate options", (d + "reach_joint_analytic_implicit.json", rel))):
+            rows.append([ROBOT_LABELS.get(robot, robot), label, *cells(files)])
+    if not rows:
+        raise MissingResult("missing results file: results/any_robot/<robot>/reach_image_analytic_candidate.json")
+    return markdown(["robot", "config", "joint goals within 0.01 rad after 5 s (home + 20)",
+                     "joint-goal arms that touched a limit", "image goals within 2 px (10)"], rows)
 
 
 def block_any_robot_limits(res: Results) -> str:
@@ -1030,6 +1088,19 @@ def block_mujoco(res: Results) -> str:
     return _paper_columns(res, cols)
 
 
+def block_mujoco_candidate(res: Results) -> str:
+    """The MuJoCo world with the default config (``results/mujoco/mujoco/paper_<kind>.json``) and
+    with the candidate options (``results/mujoco/candidate/paper_<kind>.json``), a row each."""
+    rows = []
+    for kind in ("gp", "mlp", "lwpr", "structured"):
+        for s in _paper_stems(res, f"mujoco/candidate/paper_{kind}.json"):
+            name = STRUCTURED_KINDS.get(kind, kind)
+            rows += [((name, "default config"), f"mujoco/mujoco/paper_{kind}"), ((name, "candidate options"), s)]
+    if not rows:
+        raise MissingResult("missing results file: results/mujoco/candidate/paper_<kind>.json")
+    return _paper_columns(res, rows, transpose=True, head="learner")
+
+
 def block_mlp_structure(res: Results) -> str:
     """The MLP on unseen arms' ``h`` streams, plain vs rigid-body structure
     (``python bench/bench_mlp_stream.py --rows new,rigid_body,rigid_body_ratio32 [--robot ur5]``,
@@ -1091,6 +1162,9 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "any_robot_perceive_scheme_learned": block_any_robot_perceive_scheme_learned,
     "any_robot_perceive_scheme_paper_learners": block_any_robot_perceive_scheme_paper_learners,
     "any_robot_reach_scheme": block_any_robot_reach_scheme,
+    "any_robot_candidate": block_any_robot_candidate,
+    "any_robot_candidate_analytic": block_any_robot_candidate_analytic,
+    "any_robot_candidate_paper": block_any_robot_candidate_paper,
     "any_robot_perceive_scheme_noisy": block_any_robot_perceive_scheme_noisy,
     "noisy_online": block_noisy_online,
     "noisy_online_lr": block_noisy_online_lr,
@@ -1105,6 +1179,7 @@ BLOCKS: dict[str, Callable[[Results], str]] = {
     "mlp_structure": block_mlp_structure,
     "inertial_stream": block_inertial_stream,
     "mujoco": block_mujoco,
+    "mujoco_candidate": block_mujoco_candidate,
     "pinocchio": block_pinocchio,
 }
 
