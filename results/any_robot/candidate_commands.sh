@@ -56,8 +56,11 @@ done
 bash results/any_robot/perceive_scheme_noisy_commands.sh arm3dof panda
 # ... and with the Huber sensory energies of agent=noisy off (a diagnostic: the arms the new step
 # loses there are never captured from the start offset)
+# and with them beyond 3 standard deviations instead of 1 (agent.sensor_huber=3)
 for robot in arm3dof panda; do
   perceive_scheme $robot noisy implicit_nohuber:agent.scheme=implicit,agent.predict_jerk=true,agent.sensor_huber=0 \
+    predictor=analytic sim=noisy agent=noisy
+  perceive_scheme $robot noisy implicit_huber3:agent.scheme=implicit,agent.predict_jerk=true,agent.sensor_huber=3 \
     predictor=analytic sim=noisy agent=noisy
 done
 python train/readme_tables.py

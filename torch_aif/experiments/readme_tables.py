@@ -827,6 +827,7 @@ def block_any_robot_explore_seeds(res: Results) -> str:
 #: files do not exist are left out (the ablation ran on two robots only)
 PERCEIVE_SCHEMES = (("default", "default"), ("jerk", "`predict_jerk` alone"),
                     ("implicit_nojerk", "`implicit` alone"), ("implicit", "`implicit` + `predict_jerk`"),
+                    ("implicit_huber3", "`implicit` + `predict_jerk`, Huber energies beyond 3 sigma (`agent.sensor_huber=3`)"),
                     ("implicit_nohuber", "`implicit` + `predict_jerk`, Huber energies off (`agent.sensor_huber=0`)"))
 
 
