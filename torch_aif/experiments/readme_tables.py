@@ -188,8 +188,8 @@ def _paper_columns(res: Results, stems: list[tuple[str, str]], transpose: bool =
                    head: str = "robot") -> str:
     """The paper protocol's table, one column per ``(label, stem)``: ``stem.json`` (the paper's
     metrics) with ``stem_reach_joint.json`` and ``stem_reach_image.json``; ``transpose``: one row
-    per stem instead, ``label`` a tuple of the row's first cells (``(robot, config)``; ``head``:
-    the first one's header)."""
+    per stem instead, ``label`` the pair of the row's first two cells (``(robot, config)``;
+    ``head``: the first one's header)."""
     cols = [(label, res.json(f"{s}.json"), res.json(f"{s}_reach_joint.json"),
              res.json(f"{s}_reach_image.json")) for label, s in stems]
     rows = [
@@ -204,8 +204,8 @@ def _paper_columns(res: Results, stems: list[tuple[str, str]], transpose: bool =
         ("wall time of the whole command", lambda p, j, i: f"{p['wall_time_s']:.0f} s"),
     ]
     if transpose:
-        first = [head, "config"][:len(cols[0][0])] if cols else []
-        return markdown(first + [name for name, _ in rows], [[*c[0]] + [f(*c[1:]) for _, f in rows] for c in cols])
+        return markdown([head, "config"] + [name for name, _ in rows],
+                        [[*c[0]] + [f(*c[1:]) for _, f in rows] for c in cols])
     return markdown([""] + [c[0] for c in cols], [[name] + [f(*c[1:]) for c in cols] for name, f in rows])
 
 
@@ -886,16 +886,20 @@ def block_any_robot_perceive_scheme_paper_learners(res: Results) -> str:
                                   learned_models=True)
 
 
-def _off_on_reach_rows(res: Results, on_file: str, off_file: str, labels: tuple, cells) -> list:
+def _off_on_reach_rows(res: Results, on_file, off_file, labels: tuple, cells) -> list:
     """Two rows per robot that has ``any_robot/<robot>/<on_file>``: its ``off_file`` run, then
-    the ``on_file`` one, ``[robot, label, *cells(metrics)]``."""
+    the ``on_file`` one, ``[robot, label, *cells(metrics)]``. Either may be a tuple of file names
+    instead (the rows then read all of them, ``cells(metrics, ...)``; the robots are those that
+    have the last ``on_file``)."""
+    on, off = ((f,) if isinstance(f, str) else tuple(f) for f in (on_file, off_file))
     rows = []
-    for rel in res.glob(f"any_robot/*/{on_file}"):
+    for rel in res.glob(f"any_robot/*/{on[-1]}"):
         robot = rel.split("/")[1]
-        for label, f in zip(labels, (f"any_robot/{robot}/{off_file}", rel)):
-            rows.append([ROBOT_LABELS.get(robot, robot), label, *cells(res.json(f))])
+        for label, names in zip(labels, (off, on)):
+            rows.append([ROBOT_LABELS.get(robot, robot), label,
+                         *cells(*(res.json(f"any_robot/{robot}/{n}") for n in names))])
     if not rows:
-        raise MissingResult(f"missing results file: results/any_robot/<robot>/{on_file}")
+        raise MissingResult(f"missing results file: results/any_robot/<robot>/{on[-1]}")
     return rows
 
 
@@ -918,18 +922,11 @@ def block_any_robot_candidate_analytic(res: Results) -> str:
     (``reach_joint_analytic_implicit.json``: the belief step at speed, the joint goal has no use
     for the image goal's limit weighting; ``reach_image_analytic_candidate.json``: both), per robot
     that has the latter (``bash results/any_robot/candidate_commands.sh``)."""
-    def cells(files):
-        j, i = (res.json(f) for f in files)
-        return [goals(j, "rad"), str(j.get("hit_joint_limit") or 0), goals(i, "px", digits=3) + at_stop(i)]
-    rows = []
-    for rel in res.glob("any_robot/*/reach_image_analytic_candidate.json"):
-        robot = rel.split("/")[1]
-        d = f"any_robot/{robot}/"
-        for label, files in (("default config", (d + "reach_joint_analytic.json", d + "reach_image_analytic.json")),
-                             ("candidate options", (d + "reach_joint_analytic_implicit.json", rel))):
-            rows.append([ROBOT_LABELS.get(robot, robot), label, *cells(files)])
-    if not rows:
-        raise MissingResult("missing results file: results/any_robot/<robot>/reach_image_analytic_candidate.json")
+    rows = _off_on_reach_rows(res, ("reach_joint_analytic_implicit.json", "reach_image_analytic_candidate.json"),
+                              ("reach_joint_analytic.json", "reach_image_analytic.json"),
+                              ("default config", "candidate options"),
+                              lambda j, i: [goals(j, "rad"), str(j.get("hit_joint_limit") or 0),
+                                            goals(i, "px", digits=3) + at_stop(i)])
     return markdown(["robot", "config", "joint goals within 0.01 rad after 5 s (home + 20)",
                      "joint-goal arms that touched a limit", "image goals within 2 px (10)"], rows)
 
